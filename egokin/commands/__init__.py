@@ -1,0 +1,1 @@
+"""Subcommands of the `egokin` console command (see `egokin.cli`)."""
