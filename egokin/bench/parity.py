@@ -1,0 +1,129 @@
+"""C MuJoCo vs MJX on the same model, state and controls.
+
+Three scenarios with contacts, all in the chair scene so that MJX compiles
+once and runs them as one batch:
+- `stand`: the rest pose on the floor, PD targets at the rest pose;
+- `fall`: tilted 25 degrees with a push, so it falls onto the floor;
+- `sit`: hips and knees at 90 degrees, dropped 1 cm onto the chair seat.
+
+`qpos_error` is the max over qpos entries of |q_C - q_MJX| after each policy
+step (the root quaternion's sign aligned first). C MuJoCo runs in float64,
+MJX in float32, as on an accelerator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from egokin import kinematics, physics
+from egokin.model import build_scene
+from egokin.model import objects as objs
+from egokin.model import smpl_constants as C
+from egokin.model.scene import PhysicsOptions
+
+SCENARIOS = ("stand", "fall", "sit")
+CHAIR_POSE = (0.0, -1.5, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+  name: str
+  qpos: np.ndarray  # (nq,)
+  qvel: np.ndarray  # (nv,)
+  ctrl: np.ndarray  # (69,) held for the whole run
+
+
+def _joint(q: np.ndarray, body: str, axis: str, value: float) -> None:
+  q[7 + 3 * (C.MJ_NAMES.index(body) - 1) + "zyx".index(axis)] = value
+
+
+def make_scenarios(nq: int, nv: int) -> list[Scenario]:
+  out = []
+  rest = kinematics.rest_qpos().astype(np.float64)
+  # stand
+  q = np.zeros(nq); q[:76] = rest
+  out.append(Scenario("stand", q, np.zeros(nv), rest[7:].copy()))
+  # fall: tilted about x, pushed forward
+  q = np.zeros(nq); q[:76] = rest
+  a = np.radians(25.0)
+  q[3:7] = [np.cos(a / 2), np.sin(a / 2), 0.0, 0.0]
+  q[2] += 0.02
+  v = np.zeros(nv); v[1] = -0.5; v[3] = 1.0
+  out.append(Scenario("fall", q, v, rest[7:].copy()))
+  # sit: pelvis above the seat, thighs forward, shins down
+  q = np.zeros(nq); q[:76] = rest
+  for side in "LR":
+    _joint(q, f"{side}_Hip", "x", -np.pi / 2)
+    _joint(q, f"{side}_Knee", "x", np.pi / 2)
+    _joint(q, f"{side}_Shoulder", "z", 0.0)
+  seat_top = 2 * objs.CHAIR_SEAT_HALF[2]
+  q[0:3] = [CHAIR_POSE[0], CHAIR_POSE[1] + 0.05, seat_top + 0.174 + 0.01]
+  out.append(Scenario("sit", q, np.zeros(nv), q[7:76].copy()))
+  return out
+
+
+def _align_quat(qc: np.ndarray, qm: np.ndarray) -> np.ndarray:
+  qm = qm.copy()
+  flip = np.sum(qc[..., 3:7] * qm[..., 3:7], -1) < 0
+  qm[flip, 3:7] *= -1
+  return qm
+
+
+def run_c(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int):
+  """(S, n_steps, nq) qpos trajectories on C MuJoCo."""
+  out = np.zeros((len(scenarios), n_steps, m.nq))
+  d = mujoco.MjData(m)
+  zero = np.zeros(6)
+  for s, sc in enumerate(scenarios):
+    mujoco.mj_resetData(m, d)
+    d.qpos[:], d.qvel[:] = sc.qpos, sc.qvel
+    mujoco.mj_forward(m, d)
+    for t in range(n_steps):
+      physics.mujoco_policy_step(m, d, sc.ctrl, zero, n_substeps=n_substeps)
+      out[s, t] = d.qpos
+  return out
+
+
+@functools.lru_cache(maxsize=4)
+def _mjx_rollout_fn(n_steps: int, n_substeps: int):
+  def rollout(mx, d, ctrl):
+    def step(d, _):
+      d = physics.mjx_policy_step(mx, d, ctrl, jnp.zeros(6),
+                                  n_substeps=n_substeps)
+      return d, d.qpos
+    _, qs = jax.lax.scan(step, d, None, length=n_steps)
+    return qs
+  return jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)))
+
+
+def run_mjx(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int):
+  mx = physics.put_model(m)
+  d0 = physics.make_mjx_data(mx)
+
+  def init(qpos, qvel):
+    return d0.replace(qpos=qpos, qvel=qvel)
+
+  qpos = jnp.asarray(np.stack([s.qpos for s in scenarios]), jnp.float32)
+  qvel = jnp.asarray(np.stack([s.qvel for s in scenarios]), jnp.float32)
+  ctrl = jnp.asarray(np.stack([s.ctrl for s in scenarios]), jnp.float32)
+  d = jax.vmap(init)(qpos, qvel)
+  return np.asarray(_mjx_rollout_fn(n_steps, n_substeps)(mx, d, ctrl))
+
+
+def measure(options: PhysicsOptions = PhysicsOptions(), n_steps: int = 30,
+            scenarios: tuple[str, ...] = SCENARIOS) -> dict:
+  """qpos error C vs MJX per scenario and policy step: {name: (n_steps,)}."""
+  scene = build_scene(["chair"], {"chair": CHAIR_POSE}, options)
+  m = scene.model
+  sc = [s for s in make_scenarios(m.nq, m.nv) if s.name in scenarios]
+  qc = run_c(m, sc, n_steps, options.n_substeps)
+  qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps))
+  err = np.abs(qc - qm).max(-1)  # (S, n_steps)
+  return {"qpos_error": {s.name: err[i] for i, s in enumerate(sc)},
+          "c_qpos": qc, "mjx_qpos": qm, "scenarios": [s.name for s in sc]}
