@@ -1,0 +1,189 @@
+"""Reading user videos and writing rendered ones (OpenCV, host side).
+
+`read_video(path, size, fps)` decodes any video OpenCV can open, resizes every
+frame to `size` and resamples it to `fps` (30 by default) by nearest frame in
+time: output frame k (time k / fps) is the source frame whose time
+i / src_fps is nearest, so a 60 fps video gives every second frame and a
+25 fps one repeats some. Frames are RGB uint8.
+
+`video_writer(path, fps, size)` is a context manager for writing an mp4
+(OpenCV 'mp4v') atomically: frames go to a temporary file next to `path`,
+which replaces `path` only when the block exits cleanly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+
+import cv2
+import numpy as np
+
+FPS = 30.0
+
+
+@dataclasses.dataclass(frozen=True)
+class VideoInfo:
+  """What a source video holds, before resampling."""
+
+  path: str
+  src_fps: float  # frames per second the container reports
+  src_frames: int  # frames decoded
+  src_size: tuple[int, int]  # (width, height) in pixels
+
+
+def _as_size(size: int | tuple[int, int] | None) -> tuple[int, int] | None:
+  """An int (square) or (width, height) -> (width, height)."""
+  if size is None:
+    return None
+  if isinstance(size, (int, np.integer)):
+    size = (int(size), int(size))
+  w, h = (int(s) for s in size)
+  if w <= 0 or h <= 0:
+    raise ValueError(f"video size must be positive, got {size}")
+  return w, h
+
+
+def _open(path: str | os.PathLike) -> tuple[cv2.VideoCapture, str]:
+  name = os.fspath(path)
+  if not os.path.exists(name):
+    raise FileNotFoundError(f"{name}: no such video file")
+  if os.path.isdir(name):
+    raise ValueError(f"{name}: is a directory, expected a video file")
+  cap = cv2.VideoCapture(name)
+  if not cap.isOpened():
+    cap.release()
+    raise ValueError(
+        f"{name}: cannot be read as a video (OpenCV could not open it; is it "
+        "a video file in a format FFmpeg decodes?)")
+  return cap, name
+
+
+def iter_video(path: str | os.PathLike,
+               size: int | tuple[int, int] | None = None,
+               fps: float = FPS,
+               src_fps: float | None = None) -> Iterator[np.ndarray]:
+  """Streams a video's frames resized and resampled to `fps`.
+
+  Args:
+    path: any video file OpenCV (FFmpeg) can decode.
+    size: output (width, height) in pixels, or an int for a square; None keeps
+      the source size.
+    fps: output frame rate (frames per second).
+    src_fps: the source frame rate, if the container does not say (or says
+      something wrong); by default the container's value.
+
+  Yields:
+    (H, W, 3) uint8 RGB frames, output frame k being the source frame nearest
+    in time to k / fps.
+
+  Raises:
+    FileNotFoundError: `path` does not exist.
+    ValueError: the file cannot be decoded, holds no frame, or has no frame
+      rate and `src_fps` is not given.
+  """
+  if fps <= 0:
+    raise ValueError(f"fps must be positive, got {fps}")
+  wh = _as_size(size)
+  cap, name = _open(path)
+  try:
+    rate = float(src_fps) if src_fps else float(cap.get(cv2.CAP_PROP_FPS))
+    if not np.isfinite(rate) or rate <= 0:
+      raise ValueError(f"{name}: the video does not state its frame rate; "
+                       "pass src_fps")
+    ratio = rate / fps
+    k, i = 0, 0  # next output frame, current source frame
+    while True:
+      ok, frame = cap.read()
+      if not ok:
+        break
+      out = None
+      # Emit every output frame whose nearest source frame is i.
+      while int(np.floor(k * ratio + 0.5)) == i:
+        if out is None:
+          if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
+            frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)
+          out = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+        yield out
+        k += 1
+      i += 1
+    if i == 0:
+      raise ValueError(f"{name}: the video holds no decodable frame")
+  finally:
+    cap.release()
+
+
+def read_video(path: str | os.PathLike,
+               size: int | tuple[int, int] | None = None,
+               fps: float = FPS,
+               src_fps: float | None = None) -> np.ndarray:
+  """A whole video as (T, H, W, 3) uint8 RGB at `fps`; see `iter_video`."""
+  frames = list(iter_video(path, size, fps, src_fps))
+  return np.stack(frames, 0)
+
+
+def video_info(path: str | os.PathLike) -> VideoInfo:
+  """Frame rate, decoded frame count and size of a video (decodes it all)."""
+  cap, name = _open(path)
+  try:
+    n = 0
+    while cap.grab():
+      n += 1
+    if n == 0:
+      raise ValueError(f"{name}: the video holds no decodable frame")
+    return VideoInfo(
+        path=name, src_fps=float(cap.get(cv2.CAP_PROP_FPS)), src_frames=n,
+        src_size=(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+                  int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))))
+  finally:
+    cap.release()
+
+
+@contextlib.contextmanager
+def video_writer(path: str | os.PathLike, fps: float,
+                 size: tuple[int, int]) -> Iterator[Callable[[np.ndarray],
+                                                             None]]:
+  """Writes an mp4 (codec 'mp4v') atomically.
+
+  Args:
+    path: destination file (its directory must exist); ".mp4" recommended.
+    fps: frame rate stored in the container.
+    size: (width, height) of every frame, pixels.
+
+  Yields:
+    `write(frame)`, taking (H, W, 3) uint8 RGB frames.
+
+  Raises:
+    RuntimeError: OpenCV cannot open an mp4 writer (no FFmpeg backend).
+  """
+  name = os.fspath(path)
+  directory = os.path.dirname(os.path.abspath(name))
+  w, h = _as_size(size)
+  # OpenCV picks the container from the extension, so keep it last.
+  fd, tmp = tempfile.mkstemp(dir=directory,
+                             prefix=f".{os.path.basename(name)}.",
+                             suffix=".tmp.mp4")
+  os.close(fd)
+  writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
+                           (w, h))
+  try:
+    if not writer.isOpened():
+      raise RuntimeError(f"{name}: OpenCV cannot open an mp4v video writer")
+
+    def write(frame: np.ndarray) -> None:
+      frame = np.asarray(frame)
+      if frame.shape != (h, w, 3) or frame.dtype != np.uint8:
+        raise ValueError(f"{name}: expected a ({h}, {w}, 3) uint8 frame, got "
+                         f"{frame.shape} {frame.dtype}")
+      writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+
+    yield write
+    writer.release()
+    os.replace(tmp, name)
+  finally:
+    writer.release()
+    with contextlib.suppress(FileNotFoundError):
+      os.unlink(tmp)
