@@ -311,7 +311,7 @@ def visual_scene_xml(objects: Sequence[str] = (), poses=None, *,
   t, hz = room.wall_thickness, 0.5 * room.wall_height
   for i, (axis, sign) in enumerate(((0, 1), (0, -1), (1, 1), (1, -1))):
     asset.append(_texture(rng, pal, f"wall{i}",
-                          str(rng.choice(pal.wall_textures))))
+                          str(rng.choice(pal.wall_textures)), "cube"))
     r = rng.uniform(0.5, 3.0)
     ET.SubElement(asset, "material", name=f"wall{i}", texture=f"wall{i}",
                   texrepeat=_fmt((r, r)), texuniform="true")
