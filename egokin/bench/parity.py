@@ -3,7 +3,7 @@
 Three scenarios with contacts, all in the chair scene so that MJX compiles
 once and runs them as one batch:
 - `stand`: the rest pose on the floor, PD targets at the rest pose;
-- `fall`: tilted 25 degrees with a push, so it falls onto the floor;
+- `fall`: standing, pushed forward and pitched, so it topples onto the floor;
 - `sit`: hips and knees at 90 degrees, dropped 1 cm onto the chair seat.
 
 `qpos_error` is the max over qpos entries of |q_C - q_MJX| after each policy
@@ -49,12 +49,10 @@ def make_scenarios(nq: int, nv: int) -> list[Scenario]:
   # stand
   q = np.zeros(nq); q[:76] = rest
   out.append(Scenario("stand", q, np.zeros(nv), rest[7:].copy()))
-  # fall: tilted about x, pushed forward
+  # fall: from standing, feet on the floor, pitched forward and pushed; the
+  # PD targets hold the rest pose, so it topples onto the floor.
   q = np.zeros(nq); q[:76] = rest
-  a = np.radians(25.0)
-  q[3:7] = [np.cos(a / 2), np.sin(a / 2), 0.0, 0.0]
-  q[2] += 0.02
-  v = np.zeros(nv); v[1] = -0.5; v[3] = 1.0
+  v = np.zeros(nv); v[1] = -1.0; v[3] = -3.0
   out.append(Scenario("fall", q, v, rest[7:].copy()))
   # sit: pelvis above the seat, thighs forward, shins down
   q = np.zeros(nq); q[:76] = rest
@@ -63,7 +61,8 @@ def make_scenarios(nq: int, nv: int) -> list[Scenario]:
     _joint(q, f"{side}_Knee", "x", np.pi / 2)
     _joint(q, f"{side}_Shoulder", "z", 0.0)
   seat_top = 2 * objs.CHAIR_SEAT_HALF[2]
-  q[0:3] = [CHAIR_POSE[0], CHAIR_POSE[1] + 0.05, seat_top + 0.174 + 0.01]
+  # Forward on the seat so that the back clears the backrest.
+  q[0:3] = [CHAIR_POSE[0], CHAIR_POSE[1] - 0.06, seat_top + 0.174 + 0.01]
   out.append(Scenario("sit", q, np.zeros(nv), q[7:76].copy()))
   return out
 
@@ -102,28 +101,29 @@ def _mjx_rollout_fn(n_steps: int, n_substeps: int):
   return jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)))
 
 
-def run_mjx(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int):
+def run_mjx(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int,
+            dtype=jnp.float32):
   mx = physics.put_model(m)
   d0 = physics.make_mjx_data(mx)
 
   def init(qpos, qvel):
     return d0.replace(qpos=qpos, qvel=qvel)
 
-  qpos = jnp.asarray(np.stack([s.qpos for s in scenarios]), jnp.float32)
-  qvel = jnp.asarray(np.stack([s.qvel for s in scenarios]), jnp.float32)
-  ctrl = jnp.asarray(np.stack([s.ctrl for s in scenarios]), jnp.float32)
+  qpos = jnp.asarray(np.stack([s.qpos for s in scenarios]), dtype)
+  qvel = jnp.asarray(np.stack([s.qvel for s in scenarios]), dtype)
+  ctrl = jnp.asarray(np.stack([s.ctrl for s in scenarios]), dtype)
   d = jax.vmap(init)(qpos, qvel)
   return np.asarray(_mjx_rollout_fn(n_steps, n_substeps)(mx, d, ctrl))
 
 
 def measure(options: PhysicsOptions = PhysicsOptions(), n_steps: int = 30,
-            scenarios: tuple[str, ...] = SCENARIOS) -> dict:
+            scenarios: tuple[str, ...] = SCENARIOS, dtype=jnp.float32) -> dict:
   """qpos error C vs MJX per scenario and policy step: {name: (n_steps,)}."""
   scene = build_scene(["chair"], {"chair": CHAIR_POSE}, options)
   m = scene.model
   sc = [s for s in make_scenarios(m.nq, m.nv) if s.name in scenarios]
   qc = run_c(m, sc, n_steps, options.n_substeps)
-  qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps))
+  qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps, dtype))
   err = np.abs(qc - qm).max(-1)  # (S, n_steps)
   return {"qpos_error": {s.name: err[i] for i, s in enumerate(sc)},
           "c_qpos": qc, "mjx_qpos": qm, "scenarios": [s.name for s in sc]}

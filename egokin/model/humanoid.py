@@ -117,6 +117,27 @@ def _foot_boxes(side: str) -> dict[str, GeomSpec]:
   return {f"{side}_Ankle": ankle, f"{side}_Toe": toe_box}
 
 
+SOLE_CAPSULE_RADIUS = 0.01
+
+
+def sole_capsules(box: GeomSpec) -> tuple[GeomSpec, GeomSpec]:
+  """Two capsules along the inner and outer bottom edges of a foot box.
+
+  They carry the foot's contacts with the floor and objects; the box itself is
+  visual and carries the mass. Reason: MJX's plane-box collision keeps only
+  the corners within 1 mm of the deepest one, so a tilted box foot gets
+  fewer contacts in MJX than in C MuJoCo and the two diverge; capsule-plane
+  gives the same two end contacts per capsule in both.
+  """
+  r = SOLE_CAPSULE_RADIUS
+  (cx, cy, cz), (hx, hy, hz) = box.pos, box.size
+  z = cz - hz + r
+  return tuple(
+      GeomSpec("capsule", (r,),
+               fromto=(x, cy - hy + r, z, x, cy + hy - r, z))
+      for x in (cx - hx + r, cx + hx - r))
+
+
 def body_geoms() -> dict[str, GeomSpec]:
   """The geom of every body, sized to its target mass."""
   off = {n: C.MJ_OFFSETS[i] for i, n in enumerate(C.MJ_NAMES)}
@@ -153,8 +174,16 @@ def _camera_xyaxes(pitch_deg: float) -> str:
   return _fmt((-1.0, 0.0, 0.0, 0.0, -s, c))
 
 
-def humanoid_body_element(root_pos=(0.0, 0.0, None)) -> ET.Element:
-  """The `<body name="Pelvis">` tree with joints, geoms and the head camera."""
+def humanoid_body_element(root_pos=(0.0, 0.0, None),
+                          collide_bodies=None) -> ET.Element:
+  """The `<body name="Pelvis">` tree with joints, geoms and the head camera.
+
+  Args:
+    root_pos: pelvis position; z defaults to the standing height.
+    collide_bodies: names of the bodies whose geoms collide with the scene;
+      None for all. The others stay visible but take no contacts (fewer
+      contact pairs, a speed knob measured in docs/BENCHMARKS.md).
+  """
   geoms = body_geoms()
   x, y, z = root_pos
   z = C.STANDING_ROOT_HEIGHT if z is None else z
@@ -174,14 +203,26 @@ def humanoid_body_element(root_pos=(0.0, 0.0, None)) -> ET.Element:
         ET.SubElement(body, "joint", name=f"{name}_{axis}", type="hinge",
                       axis=vec, **attrs)
     g = geoms[name]
+    collides = collide_bodies is None or name in collide_bodies
     attrs = dict(name=name, type=g.type, size=_fmt(g.size),
-                 contype=str(HUMAN_CONTYPE),
-                 conaffinity=str(HUMAN_CONAFFINITY), material="humanoid")
+                 contype=str(HUMAN_CONTYPE if collides else 0),
+                 conaffinity=str(HUMAN_CONAFFINITY if collides else 0),
+                 material="humanoid")
     if g.fromto is not None:
       attrs["fromto"] = _fmt(g.fromto)
     if g.pos is not None:
       attrs["pos"] = _fmt(g.pos)
+    soles = sole_capsules(g) if g.type == "box" else ()
+    if soles:  # a foot: the box is mass and looks, the soles take contacts
+      attrs.update(contype="0", conaffinity="0")
     ET.SubElement(body, "geom", **attrs)
+    for k, sole in enumerate(soles):
+      ET.SubElement(
+          body, "geom", name=f"{name}_sole{k}", type="capsule",
+          size=_fmt(sole.size), fromto=_fmt(sole.fromto), density="0",
+          contype=str(HUMAN_CONTYPE if collides else 0),
+          conaffinity=str(HUMAN_CONAFFINITY if collides else 0),
+          group="3", rgba="0.3 0.3 0.3 1")
     if name == "Head":
       ET.SubElement(body, "camera", name=HEAD_CAMERA_NAME,
                     pos=_fmt(HEAD_CAMERA_POS),

@@ -35,6 +35,8 @@ class PhysicsOptions:
   cone: str = "pyramidal"
   jacobian: str = "auto"
   floor_friction: float = 1.0
+  # Bodies whose geoms take contacts (None: all 24). See humanoid.py.
+  collide_bodies: tuple[str, ...] | None = None
 
   @property
   def control_dt(self) -> float:
@@ -46,7 +48,7 @@ class SceneIds:
   """Static ids of a scene, numpy / Python only."""
 
   body: np.ndarray  # (24,) MuJoCo body ids of the humanoid, MuJoCo order
-  human_geoms: np.ndarray  # (24,) geom ids, MuJoCo order
+  human_geoms: np.ndarray  # (24,) the geom named as each body, MuJoCo order
   floor_geom: int
   head_camera: int
   pelvis: int
@@ -140,7 +142,8 @@ def scene_xml(objects: Sequence[str] = (),
                 conaffinity=str(objs.SCENE_CONAFFINITY))
   ET.SubElement(world, "camera", name="third_person", mode="targetbody",
                 target="Pelvis", pos="2.5 2.5 1.8")
-  world.append(humanoid.humanoid_body_element())
+  world.append(humanoid.humanoid_body_element(
+      collide_bodies=options.collide_bodies))
   for o in objects:
     for body in objs.object_bodies(o, poses.get(o, default_pose(o))):
       world.append(body)
@@ -172,8 +175,8 @@ def resolve_ids(m: mujoco.MjModel, objects: Sequence[str]) -> SceneIds:
   if "box" in objects:
     j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "box_root")
     box_q, box_v = int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
-  human_mask = np.zeros(m.ngeom, bool)
-  human_mask[human_geoms] = True
+  # Every geom on a humanoid body (the feet's sole capsules included).
+  human_mask = np.isin(m.geom_bodyid, body)
   floor = gid("floor")
   scene_mask = ~human_mask
   return SceneIds(

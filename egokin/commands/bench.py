@@ -1,0 +1,112 @@
+"""`egokin bench physics|parity`: the measurements behind docs/BENCHMARKS.md."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+
+
+def _ints(text: str) -> list[int]:
+  return [int(t) for t in text.split(",") if t]
+
+
+def _options(args):
+  from egokin.model.scene import PhysicsOptions
+  return PhysicsOptions(iterations=args.iterations,
+                        ls_iterations=args.ls_iterations,
+                        jacobian=args.jacobian, solver=args.solver)
+
+
+def _fmt_row(r: dict) -> str:
+  mem = r.get("device_mem_gib")
+  return (f"{r.get('variant', ''):<26} {r['backend']:<15} envs={r['envs']:<6} "
+          f"policy/s={r['policy_steps_per_s']:>10.0f} "
+          f"physics/s={r['physics_steps_per_s']:>11.0f}"
+          + (f" compile={r['compile_s']:.1f}s" if "compile_s" in r else "")
+          + (f" mem={mem:.2f}GiB" if mem else "")
+          + (f" diverged={r['diverged']}" if "diverged" in r else ""))
+
+
+def _physics(args) -> int:
+  from egokin.bench import physics as bp
+  from egokin.io import atomic_write_json
+  base = _options(args)
+  objects = [o for o in args.objects.split(",") if o]
+  rows = []
+  header = {"device": bp.device_name(), "date": datetime.date.today().isoformat(),
+            "options": dataclasses.asdict(base), "objects": objects}
+  print(f"# {header['device']}  {header['date']}  options={header['options']}")
+
+  def emit(r, variant="base"):
+    r = {"variant": variant, **r}
+    rows.append(r)
+    print(_fmt_row(r), flush=True)
+    if args.json:  # after every row, so a cut-off run keeps what it measured
+      atomic_write_json(args.json, {**header, "results": rows})
+
+  if not args.skip_c:
+    emit(bp.bench_c_single(base, objects, policy_steps=args.c_steps))
+    emit(bp.bench_c_rollout(base, objects, policy_steps=args.c_steps // 3))
+  for n in _ints(args.envs):
+    emit(bp.bench_mjx(base, n, objects, policy_steps=args.steps))
+  if args.sweep_envs:
+    for name, opt in bp.variants(base).items():
+      if name == "base":
+        continue
+      try:
+        emit(bp.bench_mjx(opt, args.sweep_envs, objects,
+                          policy_steps=args.steps), name)
+      except Exception as e:  # a variant that does not run is a result too
+        print(f"{name:<26} failed: {type(e).__name__}: {e}", flush=True)
+        rows.append({"variant": name, "error": f"{type(e).__name__}: {e}"})
+  return 0
+
+
+def _parity(args) -> int:
+  import numpy as np
+  from egokin.bench import parity
+  from egokin.bench import physics as bp
+  from egokin.io import atomic_write_json
+  r = parity.measure(_options(args), n_steps=args.steps)
+  out = {"device": bp.device_name(), "date": datetime.date.today().isoformat(),
+         "qpos_error": {k: v.tolist() for k, v in r["qpos_error"].items()}}
+  marks = [t for t in (1, 10, 30, 60) if t <= args.steps]
+  print(f"# qpos max-abs error C MuJoCo vs MJX ({out['device']}), after policy "
+        f"steps {marks}")
+  for k, v in r["qpos_error"].items():
+    print(f"{k:<8} " + "  ".join(f"{v[t - 1]:.2e}" for t in marks))
+  if args.json:
+    atomic_write_json(args.json, out)
+  return 0 if np.isfinite(list(r["qpos_error"].values())).all() else 1
+
+
+def _common(p):
+  p.add_argument("--iterations", type=int, default=4)
+  p.add_argument("--ls-iterations", type=int, default=8)
+  p.add_argument("--jacobian", default="auto", choices=["auto", "dense", "sparse"])
+  p.add_argument("--solver", default="Newton", choices=["Newton", "CG"])
+  p.add_argument("--json", help="write the results here")
+
+
+def register(subparsers) -> None:
+  p = subparsers.add_parser("bench", help="benchmarks (docs/BENCHMARKS.md)")
+  sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
+  sub.required = True
+  ph = sub.add_parser("physics", help="physics steps/s, C MuJoCo and MJX")
+  ph.add_argument("--envs", default="1024,4096,16384",
+                  help="MJX env counts (comma-separated; '' for none)")
+  ph.add_argument("--steps", type=int, default=20,
+                  help="policy steps per jitted MJX call")
+  ph.add_argument("--c-steps", type=int, default=300)
+  ph.add_argument("--objects", default="", help="e.g. chair")
+  ph.add_argument("--skip-c", action="store_true")
+  ph.add_argument("--sweep-envs", type=int, default=0,
+                  help="also measure each solver / contact knob at this many envs")
+  _common(ph)
+  ph.set_defaults(func=_physics)
+  pa = sub.add_parser("parity", help="qpos error C MuJoCo vs MJX over time")
+  pa.add_argument("--steps", type=int, default=60)
+  _common(pa)
+  pa.set_defaults(func=_parity)
