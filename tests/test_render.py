@@ -198,3 +198,16 @@ def test_rendered_sideways_translation_flow_sign(gl, rest_qpos):
     dx, dy = np.median(f[..., 0]), np.median(f[..., 1])
     assert dx > 0.5, (method, dx, dy)
     assert abs(dy) < 0.5 * dx, (method, dx, dy)
+
+
+def test_missing_gl_library_gives_a_clear_error(monkeypatch):
+  monkeypatch.delenv("MUJOCO_GL", raising=False)
+  monkeypatch.setattr(render.ctypes.util, "find_library", lambda name: None)
+  render.select_gl_backend.cache_clear()
+  try:
+    with pytest.raises(render.RenderBackendError, match="libEGL.so.1") as e:
+      render.select_gl_backend()
+    assert "apt-get install" in str(e.value)
+  finally:
+    monkeypatch.undo()
+    render.select_gl_backend.cache_clear()

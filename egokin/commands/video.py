@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 
 def take_seed(seed: int, index: int) -> int:
@@ -24,11 +25,13 @@ def take_seed(seed: int, index: int) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-  import tqdm  # pylint: disable=import-outside-toplevel
+  # pylint: disable=import-outside-toplevel
+  import tqdm
 
-  from egokin.io import atomic_write_json  # pylint: disable=import-outside-toplevel
-  from egokin.motion import library  # pylint: disable=import-outside-toplevel
-  from egokin.observe import render  # pylint: disable=import-outside-toplevel
+  from egokin.io import atomic_write_json
+  from egokin.motion import library
+  from egokin.observe import render
+  # pylint: enable=import-outside-toplevel
 
   if args.size <= 0:
     raise ValueError(f"--size must be positive, got {args.size}")
@@ -38,7 +41,11 @@ def _run(args: argparse.Namespace) -> int:
   lib = library.load(args.motions)
   takes = render.takes_from_library(lib, args.limit)
   os.makedirs(args.out, exist_ok=True)
-  render.select_gl_backend()
+  try:
+    render.select_gl_backend()
+  except render.RenderBackendError as e:
+    print(f"egokin synth video: error: {e}", file=sys.stderr)
+    return 2
   records = []
   for i, take in enumerate(tqdm.tqdm(takes, desc="rendering", unit="take")):
     records.append(render.write_take_videos(

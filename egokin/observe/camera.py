@@ -83,6 +83,11 @@ def _np(x) -> np.ndarray:
   return np.asarray(x, np.float64)
 
 
+def _f32(x) -> np.ndarray:
+  """Inputs of `egokin.rotations` (jnp, float32 unless x64 is enabled)."""
+  return np.asarray(x, np.float32)
+
+
 def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
   z = np.zeros_like(yaw)
   return np.stack([np.cos(0.5 * yaw), z, z, np.sin(0.5 * yaw)], -1)
@@ -130,11 +135,12 @@ def estimate_head_pose(head_pose: np.ndarray, config: CameraErrorConfig,
   bias = walk(config.pos_drift, (3,))
   qz = _yaw_quat(yaw)
   dp = np.diff(p[:, :3], axis=0)
-  dp = _np(rot.quat_rotate(qz[1:], dp))
+  dp = _np(rot.quat_rotate(_f32(qz[1:]), _f32(dp)))
   pos = p[0, :3] + np.concatenate([np.zeros((1, 3)), np.cumsum(dp, 0)], 0)
   pos = pos + bias + rng.normal(0.0, config.pos_noise, (n, 3))
-  w = _np(rot.axis_angle_to_quat(rng.normal(0.0, config.rot_noise, (n, 3))))
-  quat = _np(rot.quat_mul(rot.quat_mul(qz, p[:, 3:]), w))
+  w = _np(rot.axis_angle_to_quat(
+      _f32(rng.normal(0.0, config.rot_noise, (n, 3)))))
+  quat = _np(rot.quat_mul(rot.quat_mul(_f32(qz), _f32(p[:, 3:])), _f32(w)))
   quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
   return np.concatenate([pos, quat], -1)
 
@@ -176,9 +182,10 @@ def head_velocities(head_pose: np.ndarray, fps: float = FPS,
     hq = q[:-1] * np.array([1.0, 0.0, 0.0, 1.0])
     hn = np.linalg.norm(hq, axis=-1, keepdims=True)
     hq = np.where(hn > 1e-9, hq / np.maximum(hn, 1e-9), [1.0, 0, 0, 0])
-    v = _np(rot.quat_rotate_inv(hq, v))
-  rel = _np(rot.quat_mul(q[1:], rot.quat_conj(q[:-1])))
-  w = _np(rot.quat_rotate_inv(q[:-1], rot.quat_to_axis_angle(rel))) * fps
+    v = _np(rot.quat_rotate_inv(_f32(hq), _f32(v)))
+  q32 = _f32(q)
+  rel = rot.quat_mul(q32[1:], rot.quat_conj(q32[:-1]))
+  w = _np(rot.quat_rotate_inv(q32[:-1], rot.quat_to_axis_angle(rel))) * fps
   out = np.concatenate([v, w], -1)
   out *= (valid[1:] & valid[:-1])[:, None]
   return np.concatenate([out, out[-1:]], 0)
@@ -218,7 +225,7 @@ def resample_poses(times: np.ndarray, poses: np.ndarray,
               len(times) - 2)
   f = np.clip((new_times - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)
   pos = (1 - f)[:, None] * poses[i, :3] + f[:, None] * poses[i + 1, :3]
-  quat = _np(rot.slerp(poses[i, 3:], poses[i + 1, 3:], f))
+  quat = _np(rot.slerp(_f32(poses[i, 3:]), _f32(poses[i + 1, 3:]), _f32(f)))
   return np.concatenate([pos, quat], -1)
 
 

@@ -110,7 +110,9 @@ def estimate_object_pose(obj_pose: np.ndarray, config: ObjectNoiseConfig,
   out[..., :3] += rng.normal(0.0, config.pos_std, p.shape[:-1] + (3,))
   yaw = rng.normal(0.0, config.yaw_std, p.shape[:-1])
   qz = np.stack([np.cos(0.5 * yaw), 0 * yaw, 0 * yaw, np.sin(0.5 * yaw)], -1)
-  out[..., 3:] = np.asarray(rot.quat_mul(qz, p[..., 3:]), np.float64)
+  out[..., 3:] = np.asarray(
+      rot.quat_mul(qz.astype(np.float32), p[..., 3:].astype(np.float32)),
+      np.float64)
   out[..., 3:] /= np.linalg.norm(out[..., 3:], axis=-1, keepdims=True)
   observed = rng.uniform(size=p.shape[:-1]) >= config.dropout
   observed[0] = True
@@ -151,7 +153,8 @@ def object_state(obj_class: int | str | None, obj_pose: np.ndarray,
   if rotation == "quat":
     out[:, NUM_CLASSES + 3:] = np.where(q[:, :1] < 0, -q, q)
   else:
-    out[:, NUM_CLASSES + 3:] = np.asarray(rot.quat_to_rot6d(q))
+    out[:, NUM_CLASSES + 3:] = np.asarray(
+        rot.quat_to_rot6d(q.astype(np.float32)))
   return out
 
 

@@ -115,7 +115,8 @@ def select_gl_backend() -> str:
   Raises:
     RenderBackendError: neither works here; the message names what is missing.
   """
-  from mujoco.rendering.classic import gl_context  # pylint: disable=import-outside-toplevel
+  # pylint: disable-next=import-outside-toplevel
+  from mujoco.rendering.classic import gl_context
   requested = os.environ.get("MUJOCO_GL", "").strip().lower()
   candidates = [requested] if requested in _BACKEND_LIBS else ["egl", "osmesa"]
   platform = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()

@@ -3,8 +3,9 @@
 `read_video(path, size, fps)` decodes any video OpenCV can open, resizes every
 frame to `size` and resamples it to `fps` (30 by default) by nearest frame in
 time: output frame k (time k / fps) is the source frame whose time
-i / src_fps is nearest, so a 60 fps video gives every second frame and a
-25 fps one repeats some. Frames are RGB uint8.
+i / src_fps is nearest (ties to the earlier), so a 60 fps video gives every
+second frame, a 15 fps one every frame twice, and n source frames give
+floor(n * fps / src_fps) output frames. Frames are RGB uint8.
 
 `video_writer(path, fps, size)` is a context manager for writing an mp4
 (OpenCV 'mp4v') atomically: frames go to a temporary file next to `path`,
@@ -101,8 +102,10 @@ def iter_video(path: str | os.PathLike,
       if not ok:
         break
       out = None
-      # Emit every output frame whose nearest source frame is i.
-      while int(np.floor(k * ratio + 0.5)) == i:
+      # Emit every output frame whose nearest source frame is i (ties go to
+      # the earlier frame, so n source frames give floor(n * fps / src_fps)
+      # output frames).
+      while int(np.ceil(k * ratio - 0.5 - 1e-9)) == i:
         if out is None:
           if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
             frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)

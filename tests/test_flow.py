@@ -1,0 +1,102 @@
+"""Optical flow on synthetic shifts, video reading / resampling, flow cache."""
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from egokin.observe import flow as flow_lib
+from egokin.observe import video as video_lib
+
+
+def _texture(size=96, seed=0):
+  """Smooth random texture, uint8 RGB (H, W, 3)."""
+  rng = np.random.default_rng(seed)
+  noise = rng.uniform(0, 255, (size, size)).astype(np.float32)
+  img = cv2.GaussianBlur(noise, (0, 0), 2.0)
+  img = (img - img.min()) / (img.max() - img.min()) * 255
+  return np.repeat(img.astype(np.uint8)[..., None], 3, -1)
+
+
+@pytest.mark.parametrize("method", ["dis", "farneback"])
+@pytest.mark.parametrize("shift, axis", [(3, 1), (-3, 1), (2, 0)])
+def test_flow_recovers_a_numpy_shift(method, shift, axis):
+  a = _texture()
+  b = np.roll(a, shift, axis=axis)  # content moves by +shift along axis
+  f = flow_lib.compute_flow(np.stack([a, b]),
+                            flow_lib.FlowConfig(method=method))
+  assert f.shape == (2, 96, 96, 2) and f.dtype == np.float32
+  np.testing.assert_array_equal(f[0], f[1])  # padded by repeating the first
+  inner = f[1, 12:-12, 12:-12]  # away from the wrapped border
+  want = np.zeros(2)
+  want[1 - axis] = shift  # flow is (dx, dy): x is axis 1
+  np.testing.assert_allclose(np.median(inner.reshape(-1, 2), 0), want,
+                             atol=1.0)
+
+
+def test_flow_of_a_single_frame_is_zero():
+  f = flow_lib.compute_flow(_texture()[None])
+  assert f.shape == (1, 96, 96, 2) and not f.any()
+
+
+def _write_video(path, n, fps, size=32, shift=1):
+  base = _texture(size, seed=1)
+  with video_lib.video_writer(path, fps, (size, size)) as write:
+    for i in range(n):
+      write(np.roll(base, shift * i, axis=1))
+
+
+def test_missing_and_non_video_files(tmp_path):
+  with pytest.raises(FileNotFoundError, match="nope.mp4"):
+    video_lib.read_video(tmp_path / "nope.mp4")
+  bad = tmp_path / "notes.mp4"
+  bad.write_text("this is not a video")
+  with pytest.raises(ValueError, match="notes.mp4.*cannot be read as a video"):
+    video_lib.read_video(bad)
+  with pytest.raises(ValueError, match="is a directory"):
+    video_lib.read_video(tmp_path)
+  with pytest.raises(FileNotFoundError, match="nope.mp4"):
+    flow_lib.video_flow(tmp_path / "nope.mp4")
+
+
+def test_resampling_60fps_gives_half_the_frames(tmp_path):
+  path = tmp_path / "v60.mp4"
+  _write_video(path, 20, 60.0)
+  info = video_lib.video_info(path)
+  assert info.src_frames == 20 and info.src_fps == pytest.approx(60.0)
+  frames = video_lib.read_video(path, size=(24, 16))
+  assert frames.shape == (10, 16, 24, 3) and frames.dtype == np.uint8
+  native = video_lib.read_video(path, fps=60.0)
+  assert native.shape == (20, 32, 32, 3)
+  # Nearest frame in time: output k is source frame 2k.
+  np.testing.assert_array_equal(video_lib.read_video(path), native[::2])
+  # Upsampling 15 -> 30 fps repeats frames.
+  path15 = tmp_path / "v15.mp4"
+  _write_video(path15, 5, 15.0)
+  assert video_lib.read_video(path15).shape[0] == 10
+
+
+def test_video_flows_are_cached_by_file_and_settings(tmp_path):
+  path = tmp_path / "take.mp4"
+  _write_video(path, 6, 30.0, size=48, shift=2)
+  cache = tmp_path / "cache"
+  cfg = flow_lib.FlowConfig(width=48, height=48, preset="fast")
+  (f,) = flow_lib.video_flows([path], cfg, str(cache), progress=False)
+  assert f.shape == (6, 48, 48, 2)
+  files = os.listdir(cache)
+  assert len(files) == 1
+  with np.load(cache / files[0]) as z:
+    assert z["flow"].dtype == np.float16
+  again = flow_lib.video_flow(path, cfg, str(cache))
+  np.testing.assert_array_equal(again, f.astype(np.float16).astype(np.float32))
+  assert np.median(f[1:, 8:-8, 8:-8, 0]) == pytest.approx(2.0, abs=1.0)
+  flow_lib.video_flow(path, flow_lib.FlowConfig(width=48, height=48,
+                                                method="farneback"),
+                      str(cache))
+  assert len(os.listdir(cache)) == 2  # new settings, new entry
+  st = os.stat(path)
+  os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+  assert flow_lib.cache_path(str(cache), path, cfg) != str(cache / files[0])
+  with pytest.raises(ValueError, match="method"):
+    flow_lib.FlowConfig(method="raft")
