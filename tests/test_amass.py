@@ -227,6 +227,8 @@ def test_resample_bad_shapes():
   with pytest.raises(ValueError, match=r"key 'trans': expected shape \(T, 3\)"
                      " with T=4"):
     resample.resample_smpl(np.zeros((4, 72)), np.zeros((5, 3)), 60.0)
+  with pytest.raises(ValueError, match="zero root quaternion .* frame 0"):
+    resample.resample_qpos(np.zeros((4, 76)), 60.0)
 
 
 # ----------------------------------------------------------------------------

@@ -172,7 +172,7 @@ def read_amass(path: str | os.PathLike) -> AmassMotion:
     fps = _read_fps(path, npz)
     betas, gender = _read_metadata(path, npz)
   if body.shape[0] < 1:
-    raise FileFormatError(f"{path}: key 'trans': no frames")
+    raise FileFormatError(f"{path}: key 'poses': no frames")
   pose = np.zeros((body.shape[0], 72), np.float64)
   pose[:, :_BODY] = body
   return AmassMotion(path=path, pose_aa=pose, trans=trans.astype(np.float64),

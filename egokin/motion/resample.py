@@ -142,7 +142,8 @@ def resample_qpos(qpos, fps_in: float, fps_out: float = 30.0) -> np.ndarray:
     (-pi, pi].
 
   Raises:
-    ValueError: wrong shape, non-finite values or a bad frame rate.
+    ValueError: wrong shape, non-finite values, a zero root quaternion or a
+      bad frame rate.
   """
   fps_in = _check_fps("resample_qpos", "fps_in", fps_in)
   fps_out = _check_fps("resample_qpos", "fps_out", fps_out)
@@ -151,8 +152,14 @@ def resample_qpos(qpos, fps_in: float, fps_out: float = 30.0) -> np.ndarray:
   if qpos.shape[0] < 1:
     raise ValueError("resample_qpos: key 'qpos': no frames")
   i0, i1, alpha = interpolation_weights(qpos.shape[0], fps_in, fps_out)
+  norm = np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True)
+  if np.any(norm < 1e-9):
+    frame = int(np.argmax(norm[:, 0] < 1e-9))
+    raise ValueError(f"resample_qpos: key 'qpos': zero root quaternion "
+                     f"(columns 3:7) at frame {frame}")
   qpos = qpos.copy()
-  qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True)
+  qpos[:, 3:7] /= norm
+  qpos[:, 7:] = np.pi - np.mod(np.pi - qpos[:, 7:], 2 * np.pi)  # (-pi, pi]
   return _interpolate(_qpos_kernel, qpos, i0, i1, alpha).astype(np.float32)
 
 
@@ -169,7 +176,8 @@ def resample_smpl(pose_aa, trans, fps_in: float, fps_out: float = 30.0
   Returns:
     pose_aa (T', 72) and trans (T', 3), float32, at t_k = k / fps_out, T' as
     in `num_resampled_frames`. Each joint rotation is slerped as a
-    quaternion; returned rotation vectors have angles in [0, pi].
+    quaternion; interpolated rotation vectors have angles in [0, pi], frames
+    on an input frame copy its rotation vectors.
 
   Raises:
     ValueError: wrong shapes, different frame counts, non-finite values or a
