@@ -65,8 +65,11 @@ def test_synth_video_writes_decodable_mp4s(gl, rest_qpos, tmp_path):
   from egokin.commands import video as video_cmd
   from egokin.motion import library
   chair = np.tile([0.0, -1.5, 0.0, 1.0, 0.0, 0.0, 0.0], (6, 1))
+  box = np.tile([1.6, -1.4, 0.84, 1.0, 0.0, 0.0, 0.0], (5, 1))
+  box[:, 0] += 0.05 * np.arange(5)  # the push box slides along +x
   lib = _library([("walk/01", _walk(rest_qpos, 8), -1, np.zeros((8, 7))),
-                  ("sit 02", _walk(rest_qpos, 6), 0, chair)])
+                  ("sit 02", _walk(rest_qpos, 6), 0, chair),
+                  ("push-03", _walk(rest_qpos, 5), 1, box)])
   lib_path = tmp_path / "lib.npz"
   library.save(lib, str(lib_path))
   parser = argparse.ArgumentParser()
@@ -74,10 +77,12 @@ def test_synth_video_writes_decodable_mp4s(gl, rest_qpos, tmp_path):
   out = tmp_path / "videos"
   args = parser.parse_args(["video", "--motions", str(lib_path), "--out",
                             str(out), "--size", "64", "--preview",
-                            "--domain", "real", "--seed", "3"])
+                            "--domain", "real", "--seed", "3",
+                            "--limit", "2"])
   assert args.func(args) == 0
   manifest = json.loads((out / "videos.json").read_text())
   assert [t["name"] for t in manifest["takes"]] == ["walk/01", "sit 02"]
+  assert not (out / "push-03.mp4").exists()  # --limit 2
   for name, n in (("walk_01", 8), ("sit_02", 6)):
     for suffix in ("", "_third"):
       cap = cv2.VideoCapture(str(out / f"{name}{suffix}.mp4"))
@@ -94,6 +99,20 @@ def test_synth_video_writes_decodable_mp4s(gl, rest_qpos, tmp_path):
       assert frames[0].shape == (64, 64, 3)
       assert np.std(frames[0]) > 1.0  # not a blank image
   assert not [f for f in os.listdir(out) if f.endswith(".tmp.mp4")]
+  # The push box (free joint) follows obj_pose.
+  args = parser.parse_args(["video", "--motions", str(lib_path), "--out",
+                            str(out), "--size", "64"])
+  assert args.func(args) == 0
+  cap = cv2.VideoCapture(str(out / "push-03.mp4"))
+  assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 5
+  cap.release()
+  take = render.takes_from_library(library.load(str(lib_path)))[2]
+  scene = render.build_take_scene(take)
+  import mujoco
+  d = mujoco.MjData(scene.model)
+  render.set_frame(scene, d, take.qpos[4], take.obj_pose[4])
+  np.testing.assert_allclose(d.xpos[scene.ids.object_body["box"]],
+                             box[4, :3], atol=1e-6)
 
 
 def _red_box_scene(root_xy, box_xyz):
