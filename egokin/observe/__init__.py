@@ -22,7 +22,9 @@ from egokin.observe.objects import object_state
 from egokin.observe.objects import parse_pose_string
 from egokin.observe.objects import read_object_csv
 from egokin.observe.render import DOMAINS
+from egokin.observe.render import Palette
 from egokin.observe.render import RenderBackendError
+from egokin.observe.render import RoomConfig
 from egokin.observe.render import Take
 from egokin.observe.render import build_take_scene
 from egokin.observe.render import render_take
@@ -34,7 +36,8 @@ from egokin.observe.video import video_writer
 
 __all__ = [
     "CAMERA_ERROR_PRESETS", "CameraErrorConfig", "DOMAINS", "FlowConfig",
-    "OBJECT_NOISE_PRESETS", "ObjectNoiseConfig", "RenderBackendError", "Take",
+    "OBJECT_NOISE_PRESETS", "ObjectNoiseConfig", "Palette", "RenderBackendError",
+    "RoomConfig", "Take",
     "Trajectory", "build_take_scene", "camera_error_preset", "compute_flow",
     "estimate_head_pose",
     "estimate_object_pose", "head_velocities", "load_object_poses",
