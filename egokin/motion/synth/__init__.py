@@ -24,7 +24,7 @@ from egokin.motion.synth.actions import KINDS
 
 _MAKERS = {"walk": actions.make_walk, "run": actions.make_run,
            "crouch": actions.make_crouch}
-for _k in ("sit", "step", "push", "avoid"):
+for _k in ("sit", "step", "push", "avoid"):  # noqa: B007
   if hasattr(actions, f"make_{_k}"):
     _MAKERS[_k] = getattr(actions, f"make_{_k}")
 
