@@ -406,3 +406,71 @@ def make_step(rng, min_seconds=6.0, max_seconds=12.0):
   pose = object_pose(center, pyaw)
   return Motion("step", qpos, ("platform",), _const_pose(pose, len(qpos)),
                 terrain)
+
+
+def make_push(rng, min_seconds=6.0, max_seconds=12.0):
+  """Walk to the table, reach the box and push it along with both hands."""
+  style = sample_style(rng, "push")
+  center, tyaw = rng.uniform(-1.0, 1.0, 2), rng.uniform(-np.pi, np.pi)
+  bx, by, bz = objs.PUSH_BOX_HALF
+  stand_local = np.array([rng.uniform(-0.05, 0.05),
+                          -objs.TABLE_TOP_HALF[1] - rng.uniform(0.17, 0.2)])
+  heading = tyaw + np.pi  # facing the table's +y
+  start_local = np.array([rng.uniform(-2.0, 2.0), rng.uniform(-4.0, -2.5)])
+  track = gait.start_track(to_world(center, tyaw, start_local),
+                           rng.uniform(-np.pi, np.pi))
+  track = gait.hold(track, rng.uniform(0.3, 0.8))
+  track = gait.walk(track, to_world(center, tyaw, np.stack(
+      [[stand_local[0], -1.2], stand_local + [0.0, -0.05], stand_local])),
+      rng.uniform(0.7, 1.2), accel=rng.uniform(0.7, 1.1))
+  dyaw = float(np.angle(np.exp(1j * (heading - track.yaw[-1]))))
+  track = gait.turn(track, dyaw, 1.5)
+  track = gait.hold(track, rng.uniform(0.2, 0.5))
+  t0 = track.num_frames
+  n_reach, n_push = int(0.8 * gait.FPS), int(rng.uniform(1.0, 1.6) * gait.FPS)
+  n_release = int(0.8 * gait.FPS)
+  track = gait.hold(track, (n_reach + n_push + n_release) / gait.FPS
+                    + rng.uniform(0.8, 1.5))
+  track = _pad_to(track, min_seconds)
+  n = track.num_frames
+  t = np.arange(n)
+  w = (gait.smoothstep((t - t0) / n_reach)
+       - gait.smoothstep((t - t0 - n_reach - n_push) / n_release))
+  push_dist = rng.uniform(0.13, 0.17)
+  s_push = gait.smoothstep((t - t0 - n_reach) / n_push)
+  lean = rng.uniform(0.3, 0.4) * gait.smoothstep((t - t0) / n_reach) * (
+      1 - gait.smoothstep((t - t0 - n_reach - n_push) / n_release)) + (
+          0.15 * s_push * w)
+  plan = locomotion_plan(rng, track, style, lean=lean)
+  n_hat = np.array([-np.sin(tyaw), np.cos(tyaw), 0.0])  # table +y, world
+  box0 = np.array([*center, objs.TABLE_HEIGHT + bz])
+  face0 = box0 - by * n_hat
+  _, r_hand = body.hand_tip_offset("L")
+  z_hand = objs.TABLE_HEIGHT + rng.uniform(0.11, 0.15)
+  reach = {}
+  for side, sgn in (("L", -1.0), ("R", 1.0)):
+    # Humanoid left is table -x when facing table +y.
+    lat = sgn * rng.uniform(0.08, 0.12) * np.array(
+        [np.cos(tyaw), np.sin(tyaw), 0.0])
+    contact = face0 + lat - (r_hand - 0.002) * n_hat
+    contact[2] = z_hand
+    target = contact + (push_dist * s_push)[:, None] * n_hat
+    pole = np.broadcast_to(-0.3 * n_hat - sgn * 0.5 * lat / np.linalg.norm(lat)
+                           + np.array([0, 0, -1.0]), (n, 3))
+    reach[side] = body.ArmReach(target, np.clip(w, 0, 1), pole)
+  plan = dataclasses.replace(plan, reach=reach)
+  qpos = body.assemble(plan)
+  # The box follows the hands: its near face sits at the hand-tip spheres.
+  pos, mats = ik.forward_kinematics(qpos)
+  ahead = []
+  for side in gait.SIDES:
+    (_, _, elbow, _, _), _ = ik.arm_chain(side)
+    tip_off, _ = body.hand_tip_offset(side)
+    tip = pos[:, elbow] + np.einsum("tij,j->ti", mats[:, elbow], tip_off)
+    ahead.append((tip - face0) @ n_hat + r_hand - 0.002)
+  contact = np.where(s_push > 0, np.minimum(*ahead), 0.0)
+  shift = np.maximum.accumulate(np.maximum(contact, 0.0))
+  box = box0 + shift[:, None] * n_hat
+  quat = object_pose(center, tyaw)[3:]
+  pose = np.concatenate([box, np.repeat(quat[None], n, 0)], -1)
+  return Motion("push", qpos, ("box",), pose[:, None])
