@@ -76,8 +76,8 @@ def _check_kind(kind: str) -> None:
 
 
 def synthesize(kind: str, seed: int, min_seconds: float = 6.0,
-               max_seconds: float = 12.0, name: str | None = None
-               ) -> MotionClip:
+               max_seconds: float = 12.0, name: str | None = None,
+               **options) -> MotionClip:
   """One synthesized clip of `kind`, deterministic for (kind, seed).
 
   Args:
@@ -86,6 +86,8 @@ def synthesize(kind: str, seed: int, min_seconds: float = 6.0,
     min_seconds, max_seconds: the clip length is sampled in between (actions
       whose content is longer may exceed `max_seconds` a little).
     name: clip name; default "<kind>-<seed>".
+    **options: kind-specific switches, e.g. `stand_up=False` for "sit"
+      (default: sampled).
 
   Returns:
     A MotionClip at 30 fps, with its objects and their (T, K, 7) poses.
@@ -95,7 +97,7 @@ def synthesize(kind: str, seed: int, min_seconds: float = 6.0,
     raise ValueError(f"need 0 < min_seconds <= max_seconds, got "
                      f"{min_seconds}, {max_seconds}")
   rng = np.random.default_rng([seed, KINDS.index(kind)])
-  motion = _MAKERS[kind](rng, min_seconds, max_seconds)
+  motion = _MAKERS[kind](rng, min_seconds, max_seconds, **options)
   return to_clip(name or f"{kind}-{seed}", motion)
 
 
