@@ -8,9 +8,9 @@ train / test split by clip) and DIR/quality.json (FS / PT per kind, measured
 with `egokin.metrics`). Deterministic for a seed.
 
 More `synth` subcommands live in their own modules: `register` imports each
-module of `SUBCOMMAND_MODULES` that exists and calls its
-`register_synth(synth_subparsers)`, so e.g. `egokin.commands.synth_video`
-can add `egokin synth video` without touching this file.
+module of `SUBCOMMAND_HOOKS` that exists and calls the named function with
+the `synth` subparsers object (`egokin.commands.video.add_video_parser` adds
+`egokin synth video`); a new one is one more (module, function) entry.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import os
 import tempfile
 from pathlib import Path
 
-# Optional modules adding `synth` subcommands via `register_synth(sub)`.
-SUBCOMMAND_MODULES = ("egokin.commands.synth_video",)
+# Optional (module, function) pairs adding `synth` subcommands: fn(sub).
+SUBCOMMAND_HOOKS = (("egokin.commands.video", "add_video_parser"),)
 
 
 def _parse_kinds(text: str) -> tuple[str, ...]:
@@ -119,12 +119,12 @@ def register(subparsers) -> argparse._SubParsersAction:
   m.add_argument("--max-seconds", type=float, default=12.0)
   m.add_argument("--test-fraction", type=float, default=0.2)
   m.set_defaults(func=_motions)
-  for name in SUBCOMMAND_MODULES:
+  for name, fn in SUBCOMMAND_HOOKS:
     try:
       module = importlib.import_module(name)
     except ModuleNotFoundError as e:
-      if e.name == name:
+      if e.name == name:  # not written yet
         continue
       raise
-    module.register_synth(sub)
+    getattr(module, fn)(sub)
   return sub
