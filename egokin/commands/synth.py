@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
-import os
-import tempfile
 from pathlib import Path
 
 # Optional (module, function) pairs adding `synth` subcommands: fn(sub).
@@ -36,23 +33,11 @@ def _parse_kinds(text: str) -> tuple[str, ...]:
   return kinds
 
 
-def _write_json(path: Path, payload: dict) -> None:
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
-  try:
-    with os.fdopen(fd, "w") as f:
-      json.dump(payload, f, indent=2, sort_keys=True)
-      f.write("\n")
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
-
-
 def _motions(args: argparse.Namespace) -> int:
   import numpy as np
   from tqdm import tqdm
 
+  from egokin.io import atomic_write_json
   from egokin.motion import library
   from egokin.motion import synth
   from egokin.motion.synth import quality
@@ -91,7 +76,7 @@ def _motions(args: argparse.Namespace) -> int:
       "frames": int(sum(c.num_frames for c in clips)),
       "train": int(len(lib.indices("train"))),
       "test": int(len(lib.indices("test")))}
-  _write_json(out / "quality.json", report)
+  atomic_write_json(out / "quality.json", report, sort_keys=True)
   print(f"wrote {out / 'motions.npz'} ({args.n} clips, "
         f"{report['all']['frames']} frames) and {out / 'quality.json'}")
   print(f"{'kind':<8} {'clips':>5} {'FS mm':>8} {'PT mm':>8}")

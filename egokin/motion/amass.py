@@ -36,6 +36,7 @@ from egokin.io import FileFormatError, check_array
 from egokin.motion import library as library_lib
 from egokin.motion import resample as resample_lib
 from egokin.motion import smpl
+from egokin.motion.clip import bucket_size, pad_frames
 from egokin.motion.clip import FPS, MotionClip
 
 # Pose widths per body model, and how many leading entries are SMPL's first
@@ -179,26 +180,6 @@ def read_amass(path: str | os.PathLike) -> AmassMotion:
                      fps=fps, body_model=model, betas=betas, gender=gender)
 
 
-def _clip_from_qpos(name: str, qpos: np.ndarray, action: str) -> MotionClip:
-  """`MotionClip.from_qpos` on qpos padded to a bucket length, then sliced.
-
-  from_qpos jit-compiles forward kinematics once per clip length (seconds
-  each); padding to `resample.bucket_size` compiles once per bucket. The
-  padding repeats the last frame, so every frame is the one of the unpadded
-  clip except the last frame's qvel, which from_qpos repeats from the frame
-  before: restored here.
-  """
-  n = qpos.shape[0]
-  clip = MotionClip.from_qpos(
-      name, resample_lib.pad_frames(qpos, resample_lib.bucket_size(n)),
-      action=action).slice(0, n)
-  if n >= 2 and clip.qvel.shape[0] == n:
-    qvel = clip.qvel.copy()
-    qvel[-1] = qvel[-2]
-    clip = dataclasses.replace(clip, qvel=qvel)
-  return clip
-
-
 def motion_to_clip(motion: AmassMotion, *, name: str, action: str = "none",
                    min_frames: int = 2) -> MotionClip:
   """Resamples an `AmassMotion` to 30 fps and builds its clip."""
@@ -210,11 +191,11 @@ def motion_to_clip(motion: AmassMotion, *, name: str, action: str = "none",
         f"{motion.path}: key 'poses': too short: {motion.num_frames} frames "
         f"at {motion.fps:g} fps give {n} frame(s) at {FPS:g} fps, need at "
         f"least {min_frames}")
-  size = resample_lib.bucket_size(n)
+  size = bucket_size(n)
   qpos = np.asarray(smpl.smpl_to_qpos(
-      resample_lib.pad_frames(pose, size), resample_lib.pad_frames(trans, size),
+      pad_frames(pose, size), pad_frames(trans, size),
       up_axis="z"))[:n]
-  return _clip_from_qpos(name, qpos, action)
+  return MotionClip.from_qpos(name, qpos, action=action)
 
 
 def load_amass(path: str | os.PathLike, *, name: str | None = None,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -24,21 +25,51 @@ FPS = 30.0
 ACTIONS = C.ACTIONS + ("none",)  # sit, push, avoid, step, none
 
 
+def bucket_size(n: int, minimum: int = 64) -> int:
+  """Smallest power of two >= max(n, minimum): a padded length for jit.
+
+  Padding the frame axis to a few bucket sizes compiles jitted kernels once
+  per bucket instead of once per clip length.
+  """
+  return max(minimum, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def pad_frames(x: np.ndarray, n: int) -> np.ndarray:
+  """Pads axis 0 of `x` (T >= 1, ...) to `n` rows by repeating the last row."""
+  if x.shape[0] >= n:
+    return x
+  return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
+
+
+@jax.jit
+def _differences(q: jnp.ndarray, dt) -> jnp.ndarray:
+  lin = (q[1:, :3] - q[:-1, :3]) / dt
+  ang = rot.local_angular_velocity(q[:-1, 3:7], q[1:, 3:7], dt)
+  hinge = rot.wrap_angle(q[1:, 7:] - q[:-1, 7:]) / dt
+  return jnp.concatenate([lin, ang, hinge], -1)
+
+
 def compute_qvel(qpos: np.ndarray, fps: float = FPS) -> np.ndarray:
   """qvel (T, 75) of qpos (T, 76) by forward differences, last frame repeated.
 
   Root: world linear velocity and body-frame angular velocity (MuJoCo's free
   joint convention); hinges: differences wrapped to (-pi, pi].
   """
-  q = jnp.asarray(qpos, jnp.float32)
-  if q.shape[0] < 2:
-    return np.zeros((q.shape[0], C.NV), np.float32)
-  dt = 1.0 / fps
-  lin = (q[1:, :3] - q[:-1, :3]) / dt
-  ang = rot.local_angular_velocity(q[:-1, 3:7], q[1:, 3:7], dt)
-  hinge = rot.wrap_angle(q[1:, 7:] - q[:-1, 7:]) / dt
-  v = jnp.concatenate([lin, ang, hinge], -1)
-  return np.asarray(jnp.concatenate([v, v[-1:]], 0))
+  q = np.asarray(qpos, np.float32)
+  n = q.shape[0]
+  if n < 2:
+    return np.zeros((n, C.NV), np.float32)
+  v = np.asarray(_differences(pad_frames(q, bucket_size(n)), 1.0 / fps))[:n - 1]
+  return np.concatenate([v, v[-1:]], 0)
+
+
+def forward_kinematics_np(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """`kinematics.forward_kinematics` on host arrays (T, 76), compiled once per
+  bucket of lengths rather than once per length."""
+  n = qpos.shape[0]
+  pos, quat = kinematics.forward_kinematics(
+      jnp.asarray(pad_frames(qpos, bucket_size(n))))
+  return np.asarray(pos)[:n], np.asarray(quat)[:n]
 
 
 def action_one_hot(action: str, num_frames: int) -> np.ndarray:
@@ -85,7 +116,12 @@ class MotionClip:
     qpos = check_array(name, "qpos", np.asarray(qpos, np.float32),
                        ("T", C.NQ), dims=dims)
     qpos = qpos.copy()
-    qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True)
+    norm = np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True)
+    if np.any(norm < 1e-6):
+      frame = int(np.argmax(norm[:, 0] < 1e-6))
+      raise ValueError(f"clip '{name}': key 'qpos': root quaternion "
+                       f"(columns 3:7) is zero at frame {frame}")
+    qpos[:, 3:7] /= norm
     obj_names = tuple(obj_names)
     if obj_pose is not None:
       obj_pose = np.asarray(obj_pose, np.float32)
@@ -98,8 +134,7 @@ class MotionClip:
     if action not in ACTIONS:
       raise ValueError(f"clip '{name}': unknown action {action!r}, expected "
                        f"one of {ACTIONS}")
-    pos, quat = kinematics.forward_kinematics(jnp.asarray(qpos))
-    pos, quat = np.asarray(pos), np.asarray(quat)
+    pos, quat = forward_kinematics_np(qpos)
     head = np.concatenate([pos[:, C.HEAD_ID], quat[:, C.HEAD_ID]], -1)
     return cls(name=name, qpos=qpos, qvel=compute_qvel(qpos, fps),
                body_pos=pos, body_quat=quat, head_pose=head, action=action,

@@ -104,6 +104,8 @@ def from_clips(clips: Sequence[MotionClip], test_fraction: float = 0.2,
     for f in _FIELDS:
       pad = np.repeat(src[f][-1:], t_max - c.num_frames, axis=0)
       out[f][i] = np.concatenate([src[f], pad], 0)
+  if not 0.0 <= test_fraction <= 1.0:
+    raise ValueError(f"test_fraction must be in [0, 1], got {test_fraction}")
   if split is None:
     rng = np.random.default_rng(seed)
     n_test = int(round(test_fraction * n)) if n > 1 else 0
@@ -156,8 +158,12 @@ def load(path: str) -> MotionLibrary:
     names, split = tuple(meta["names"]), tuple(meta["split"])
   except (ValueError, KeyError) as e:
     raise ValueError(f"{path}: key 'meta': unreadable library metadata ({e})")
-  if len(names) != arrays["qpos"].shape[0]:
-    raise ValueError(f"{path}: key 'meta': {len(names)} names for "
-                     f"{arrays['qpos'].shape[0]} clips")
+  n = arrays["qpos"].shape[0]
+  if len(names) != n or len(split) != n:
+    raise ValueError(f"{path}: key 'meta': {len(names)} names and "
+                     f"{len(split)} split entries for {n} clips")
+  if any(s not in ("train", "test") for s in split):
+    raise ValueError(f"{path}: key 'meta': split entries must be 'train' or "
+                     f"'test', got {sorted(set(split))}")
   return MotionLibrary(**{k: jnp.asarray(v) for k, v in arrays.items()},
                        names=names, split=split)

@@ -27,6 +27,7 @@ import numpy as np
 from egokin import rotations as rot
 from egokin.io import check_array
 from egokin.model import smpl_constants as C
+from egokin.motion.clip import bucket_size, pad_frames
 
 # |u - round(u)| below this (in input frames) counts as an input frame time.
 _SNAP = 1e-6
@@ -78,22 +79,6 @@ def interpolation_weights(num_frames: int, fps_in: float,
   i0 = np.minimum(i0.astype(np.int64), num_frames - 1)
   i1 = np.minimum(i0 + 1, num_frames - 1)
   return i0, i1, alpha
-
-
-def bucket_size(n: int, minimum: int = 64) -> int:
-  """Smallest power of two >= max(n, minimum): a padded length for jit.
-
-  Padding the frame axis to a few bucket sizes lets jitted kernels compile
-  once per bucket instead of once per clip length.
-  """
-  return max(minimum, 1 << max(int(n) - 1, 0).bit_length())
-
-
-def pad_frames(x: np.ndarray, n: int) -> np.ndarray:
-  """Pads axis 0 of `x` (T >= 1, ...) to `n` rows by repeating the last row."""
-  if x.shape[0] >= n:
-    return x
-  return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
 
 
 @jax.jit
