@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-all bench-physics export clean
+.PHONY: demo test test-all bench-physics export clean venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,3 +33,11 @@ bench-physics: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache out
+
+# Until the estimation stages land, the demo runs the data pipeline.
+DEMO_OUT ?= out/demo
+demo: $(STAMP)
+	$(BIN)/egokin model export $(DEMO_OUT)/scene.xml --objects chair,box,obstacle,platform
+	$(BIN)/egokin synth motions --n 6 --seed 0 --out $(DEMO_OUT)/motions
+	$(BIN)/egokin synth video --motions $(DEMO_OUT)/motions/motions.npz --out $(DEMO_OUT)/video --size 128 --limit 3 --preview
+	@echo "demo outputs in $(DEMO_OUT)/ (scene.xml, motions/, video/*.mp4)"

@@ -14,13 +14,14 @@ envs count and reset them instead of letting NaNs propagate.
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from egokin._mjx import mjx
 
 from egokin import rotations as rot
 
@@ -29,7 +30,18 @@ MAX_ABS_QVEL = 1e3
 
 
 def put_model(m: mujoco.MjModel, device=None) -> mjx.Model:
-  """The MJX (JAX implementation) copy of a compiled model."""
+  """The MJX (JAX implementation) copy of a compiled model.
+
+  A model whose `jacobian` option is "auto" gets dense constraint Jacobians
+  on a GPU (35% more policy steps/s on an H100, docs/BENCHMARKS.md) and keeps
+  MuJoCo's choice (sparse for nv = 75) elsewhere: on a 2-core CPU the dense
+  MJX step of this model stalled.
+  """
+  device = device or jax.devices()[0]
+  if (device.platform == "gpu"
+      and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO):
+    m = copy.copy(m)
+    m.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
   return mjx.put_model(m, device=device, impl="jax")
 
 

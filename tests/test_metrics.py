@@ -274,7 +274,7 @@ def test_contact_depths_masks_checked():
 
 
 def test_contact_depths_from_mjx_matches_c():
-  from mujoco import mjx
+  from egokin._mjx import mjx
 
   m, d, human, scene = _contact_scene()
   dx = mjx.put_data(m, d)
