@@ -1,0 +1,105 @@
+"""Flax linen MLPs for PPO: a Gaussian policy with a FIXED log-std, a value MLP.
+
+UHC's policy is a Gaussian whose log-std is a constant (-2.3, sigma ~0.10 rad),
+neither learned nor state dependent, so its entropy is a constant and PPO
+needs no entropy bonus. Actions are not squashed (the env clips them).
+
+`make_ppo_networks(obs_size, action_size, cfg)` reads `cfg.policy_hidden_sizes`,
+`cfg.value_hidden_sizes`, `cfg.activation` and `cfg.log_std`, and returns a
+`PPONetworks` of pure functions over params `{'policy': ..., 'value': ...}`.
+Observations passed in are already normalised.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+ACTIVATIONS: dict[str, Callable[[jnp.ndarray], jnp.ndarray]] = {
+    "tanh": jnp.tanh, "relu": nn.relu, "silu": nn.silu, "elu": nn.elu,
+}
+
+Params = Any
+
+
+class MLP(nn.Module):
+  """Dense layers with `activation` between them; orthogonal init."""
+
+  hidden_sizes: Sequence[int]
+  out_size: int
+  activation: str = "tanh"
+  out_scale: float = 1.0  # orthogonal gain of the last layer
+
+  @nn.compact
+  def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+    act = ACTIVATIONS[self.activation]
+    for i, h in enumerate(self.hidden_sizes):
+      x = nn.Dense(h, kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
+                   name=f"hidden_{i}")(x)
+      x = act(x)
+    return nn.Dense(self.out_size,
+                    kernel_init=nn.initializers.orthogonal(self.out_scale),
+                    name="out")(x)
+
+
+@dataclasses.dataclass(frozen=True)
+class PPONetworks:
+  """Pure functions of the policy / value networks.
+
+  init(key) -> params {'policy': variables, 'value': variables}
+  policy_mean(params, obs (..., obs_size)) -> (..., action_size)
+  value(params, obs (..., obs_size)) -> (...,)
+  log_prob(mean (..., A), action (..., A)) -> (...,) nats
+  sample(key, mean (..., A)) -> (..., A)
+  entropy() -> () nats, a constant (fixed log-std)
+  """
+
+  obs_size: int
+  action_size: int
+  log_std: float
+  policy_module: MLP
+  value_module: MLP
+
+  def init(self, key: jax.Array) -> Params:
+    kp, kv = jax.random.split(key)
+    x = jnp.zeros((1, self.obs_size))
+    return {"policy": self.policy_module.init(kp, x),
+            "value": self.value_module.init(kv, x)}
+
+  def policy_mean(self, params: Params, obs: jnp.ndarray) -> jnp.ndarray:
+    return self.policy_module.apply(params["policy"], obs)
+
+  def value(self, params: Params, obs: jnp.ndarray) -> jnp.ndarray:
+    return self.value_module.apply(params["value"], obs)[..., 0]
+
+  def log_prob(self, mean: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+    z = (action - mean) * math.exp(-self.log_std)
+    per_dim = -0.5 * z ** 2 - self.log_std - 0.5 * math.log(2.0 * math.pi)
+    return jnp.sum(per_dim, axis=-1)
+
+  def sample(self, key: jax.Array, mean: jnp.ndarray) -> jnp.ndarray:
+    return mean + math.exp(self.log_std) * jax.random.normal(
+        key, mean.shape, mean.dtype)
+
+  def entropy(self) -> jnp.ndarray:
+    return jnp.asarray(self.action_size * (
+        0.5 + 0.5 * math.log(2.0 * math.pi) + self.log_std), jnp.float32)
+
+
+def make_ppo_networks(obs_size: int, action_size: int, cfg) -> PPONetworks:
+  """Policy MLP (small last layer: actions start near 0) and value MLP."""
+  if cfg.activation not in ACTIVATIONS:
+    raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, "
+                     f"got {cfg.activation!r}")
+  policy = MLP(tuple(cfg.policy_hidden_sizes), action_size, cfg.activation,
+               out_scale=0.01)
+  value = MLP(tuple(cfg.value_hidden_sizes), 1, cfg.activation, out_scale=1.0)
+  return PPONetworks(obs_size=obs_size, action_size=action_size,
+                     log_std=float(cfg.log_std), policy_module=policy,
+                     value_module=value)

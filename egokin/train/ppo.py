@@ -1,0 +1,460 @@
+"""PPO for the UHC: losses and GAE as pure functions, and the jitted iteration.
+
+Time-index convention (as Brax's): in a rollout of T steps over B envs,
+`obs[t]` is the observation the action `action[t]` was taken from;
+`reward[t]`, `done[t]` and `truncation[t]` describe the transition t -> t+1;
+`values[t] = V(obs[t])` and `bootstrap_value = V(obs[T])`, the observation
+after the last step. Envs auto-reset, so after `done[t]` the next observation
+`obs[t+1]` is a new episode's first: a termination (done, not truncated)
+cuts the bootstrap, and a truncated step is masked out of the loss because the
+value of its true next observation is unknown (Brax's treatment).
+
+Pieces, each a small module-level factory:
+  make_policy_apply -> (policy_params, obs, key) -> (action, log_prob)
+  make_rollout      -> lax.scan over time of vmapped env.step
+  make_update       -> num_epochs x num_minibatches nested lax.scan of SGD
+  make_train_step   -> ONE jitted iteration: rollout -> normaliser update ->
+                       GAE -> epochs -> sampler update -> metrics
+  make_train        -> a whole run as one function of a key (vmappable)
+`make_train_state(key, env, cfg)` is a pure function of the key, so
+`jax.vmap(train_step)(jax.vmap(make_train_state...)(keys))` trains seeds at
+once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from egokin.envs.base import State, supports_sampling
+from egokin.policies.networks import PPONetworks, make_ppo_networks
+from egokin.train import sampling
+from egokin.train.config import PPOConfig
+from egokin.train.normalize import (RunningStats, init_normalizer, normalize,
+                                    update_normalizer)
+
+# Losses and GAE ---------------------------------------------------------------
+
+
+def compute_gae(rewards: jnp.ndarray, values: jnp.ndarray,
+                bootstrap_value: jnp.ndarray, dones: jnp.ndarray,
+                truncations: jnp.ndarray, gamma: float,
+                lam: float) -> tuple[jnp.ndarray, jnp.ndarray]:
+  """Generalised advantage estimation with auto-reset envs.
+
+  Args:
+    rewards, dones, truncations: (T, B); step t is the transition t -> t+1.
+      `dones` is 1.0 for any episode end, `truncations` 1.0 for ends by time
+      limit (a subset of dones).
+    values: (T, B), V(obs[t]); bootstrap_value: (B,), V(obs[T]).
+    gamma, lam: discount and GAE lambda.
+  Returns:
+    (vs, advantages), each (T, B), gradients stopped. vs[t] are the value
+    targets (lambda-returns); advantages[t] = r_t + gamma (1 - term_t) vs[t+1]
+    - values[t]. At truncated steps both carry no information: the TD error is
+    set to 0 (so vs = values, advantages = 0) and the recursion restarts, and
+    the losses mask these steps out.
+  """
+  termination = dones * (1.0 - truncations)
+  keep = 1.0 - truncations
+  values_t1 = jnp.concatenate([values[1:], bootstrap_value[None]], axis=0)
+  deltas = (rewards + gamma * (1.0 - termination) * values_t1 - values) * keep
+
+  def body(acc, x):
+    delta, term, k = x
+    acc = delta + gamma * lam * (1.0 - term) * k * acc
+    return acc, acc
+
+  _, vs_minus_v = jax.lax.scan(body, jnp.zeros_like(bootstrap_value),
+                               (deltas, termination, keep), reverse=True)
+  vs = vs_minus_v + values
+  vs_t1 = jnp.concatenate([vs[1:], bootstrap_value[None]], axis=0)
+  adv = (rewards + gamma * (1.0 - termination) * vs_t1 - values) * keep
+  return jax.lax.stop_gradient(vs), jax.lax.stop_gradient(adv)
+
+
+def _masked_mean(x: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+  return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def normalize_advantages(adv: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+  """(N,) advantages standardised over the unmasked samples (masked -> 0)."""
+  mean = _masked_mean(adv, mask)
+  std = jnp.sqrt(_masked_mean((adv - mean) ** 2, mask))
+  return (adv - mean) / (std + 1e-8) * mask
+
+
+def compute_policy_loss(log_prob: jnp.ndarray, old_log_prob: jnp.ndarray,
+                        advantages: jnp.ndarray, mask: jnp.ndarray,
+                        clip_eps: float) -> tuple[jnp.ndarray, dict]:
+  """Clipped surrogate: -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)).
+
+  All inputs (N,); rho = exp(log_prob - old_log_prob); the mean is over
+  samples with mask 1. Returns (loss, {'clip_frac', 'approx_kl'}).
+  """
+  log_ratio = log_prob - old_log_prob
+  rho = jnp.exp(log_ratio)
+  surrogate = jnp.minimum(rho * advantages,
+                          jnp.clip(rho, 1.0 - clip_eps, 1.0 + clip_eps)
+                          * advantages)
+  loss = -_masked_mean(surrogate, mask)
+  clipped = (jnp.abs(rho - 1.0) > clip_eps).astype(jnp.float32)
+  # Schulman's low-variance KL(old || new) estimator.
+  approx_kl = _masked_mean((rho - 1.0) - log_ratio, mask)
+  return loss, {"clip_frac": _masked_mean(clipped, mask),
+                "approx_kl": approx_kl}
+
+
+def compute_value_loss(values: jnp.ndarray, targets: jnp.ndarray,
+                       mask: jnp.ndarray, old_values: jnp.ndarray | None = None,
+                       clip_eps: float = 0.0) -> jnp.ndarray:
+  """0.5 * mean((V - target)^2) over masked-in samples, all (N,).
+
+  With clip_eps > 0 and `old_values`, PPO2's pessimistic clipped loss:
+  0.5 * mean(max((V - t)^2, (V_old + clip(V - V_old, -eps, eps) - t)^2)).
+  """
+  err = (values - targets) ** 2
+  if clip_eps > 0.0 and old_values is not None:
+    v_clip = old_values + jnp.clip(values - old_values, -clip_eps, clip_eps)
+    err = jnp.maximum(err, (v_clip - targets) ** 2)
+  return 0.5 * _masked_mean(err, mask)
+
+
+def compute_ppo_loss(log_prob, old_log_prob, values, old_values, targets,
+                     advantages, mask, *, clip_eps: float,
+                     value_clip_eps: float = 0.0, value_loss_coef: float = 1.0,
+                     normalize_adv: bool = True) -> tuple[jnp.ndarray, dict]:
+  """Policy loss + value_loss_coef * value loss over a minibatch, all (N,).
+
+  No entropy term: the policy's log-std is fixed, so its entropy is a
+  constant with zero gradient (logged as 'entropy' by the trainer).
+  """
+  if normalize_adv:
+    advantages = normalize_advantages(advantages, mask)
+  pg_loss, m = compute_policy_loss(log_prob, old_log_prob, advantages, mask,
+                                   clip_eps)
+  v_loss = compute_value_loss(values, targets, mask, old_values,
+                              value_clip_eps)
+  total = pg_loss + value_loss_coef * v_loss
+  return total, {"loss/total": total, "loss/policy": pg_loss,
+                 "loss/value": v_loss, "ppo/clip_frac": m["clip_frac"],
+                 "ppo/approx_kl": m["approx_kl"]}
+
+
+def compute_episode_stats(rewards, dones, truncations, episode_return,
+                          episode_length):
+  """Completed-episode statistics of a rollout.
+
+  rewards, dones, truncations: (T, B); episode_return / episode_length: (B,)
+  running sums carried over from the previous rollout. Returns the carries
+  after the rollout and a dict of () scalars: mean return / length of the
+  episodes that ended in it (NaN if none), their count and the fraction that
+  ended by truncation (success).
+  """
+  def body(carry, x):
+    ret, length = carry
+    r, d, tr = x
+    ret, length = ret + r, length + 1.0
+    return (ret * (1.0 - d), length * (1.0 - d)), (ret * d, length * d, tr * d)
+
+  (ret, length), (ended_ret, ended_len, ended_tr) = jax.lax.scan(
+      body, (episode_return, episode_length), (rewards, dones, truncations))
+  n = jnp.sum(dones)
+  div = lambda x: jnp.where(n > 0, jnp.sum(x) / jnp.maximum(n, 1.0), jnp.nan)
+  return ret, length, {"episode/return": div(ended_ret),
+                       "episode/length": div(ended_len),
+                       "episode/success_rate": div(ended_tr),
+                       "episode/count": n}
+
+
+# Rollout ----------------------------------------------------------------------
+
+
+@struct.dataclass
+class Transition:
+  """A rollout, (T, B, ...) leaves; see the module's time-index convention."""
+  obs: jnp.ndarray  # (T, B, obs_size) raw
+  action: jnp.ndarray  # (T, B, action_size)
+  log_prob: jnp.ndarray  # (T, B) behaviour log-probability
+  reward: jnp.ndarray  # (T, B)
+  done: jnp.ndarray  # (T, B)
+  truncation: jnp.ndarray  # (T, B)
+  first: jnp.ndarray  # (T, B) 1.0 if obs[t] starts an episode
+  start_slot: jnp.ndarray  # (T, B) int32 start slot of obs[t]'s episode
+  metrics: dict  # name -> (T, B), env metrics of the step t -> t+1
+
+
+def make_policy_apply(networks: PPONetworks, cfg: PPOConfig,
+                      deterministic: bool = False) -> Callable:
+  """(policy_params=(params, normaliser), obs (B, O), key) -> (action, logp)."""
+  def policy_apply(policy_params, obs, key):
+    params, normaliser = policy_params
+    if cfg.normalize_observations:
+      obs = normalize(normaliser, obs, cfg.obs_clip)
+    mean = networks.policy_mean(params, obs)
+    action = mean if deterministic else networks.sample(key, mean)
+    return action, networks.log_prob(mean, action)
+  return policy_apply
+
+
+def make_rollout(env, policy_apply: Callable, unroll_length: int) -> Callable:
+  """rollout(policy_params, env_state (B,), key, sample_logits=None)
+  -> (env_state after `unroll_length` steps, Transition (T, B)).
+
+  Step t draws the actions with `jax.random.split(key, unroll_length)[t]`.
+  `sample_logits` (num_starts,) is passed to every env.step (envs that do not
+  support sampling never see it).
+  """
+  takes_logits = supports_sampling(env)
+
+  def env_step(state, action, logits):
+    if logits is None or not takes_logits:
+      return env.step(state, action)
+    return env.step(state, action, sample_logits=logits)
+
+  def rollout(policy_params, env_state: State, key, sample_logits=None):
+    def body(state, k):
+      action, log_prob = policy_apply(policy_params, state.obs, k)
+      nxt = jax.vmap(env_step, in_axes=(0, 0, None))(state, action,
+                                                    sample_logits)
+      slot = (state.info["start_slot"] if "start_slot" in state.info
+              else jnp.zeros(state.reward.shape, jnp.int32))
+      tr = Transition(obs=state.obs, action=action, log_prob=log_prob,
+                      reward=nxt.reward, done=nxt.done,
+                      truncation=nxt.info["truncation"],
+                      first=(state.info["steps"] == 0).astype(jnp.float32),
+                      start_slot=slot.astype(jnp.int32), metrics=nxt.metrics)
+      return nxt, tr
+    return jax.lax.scan(body, env_state, jax.random.split(key, unroll_length))
+
+  return rollout
+
+
+# Update -----------------------------------------------------------------------
+
+
+@struct.dataclass
+class PPOBatch:
+  """Flattened samples, (N, ...) leaves."""
+  obs: jnp.ndarray
+  action: jnp.ndarray
+  old_log_prob: jnp.ndarray
+  old_value: jnp.ndarray
+  target: jnp.ndarray
+  advantage: jnp.ndarray
+  mask: jnp.ndarray  # 1 - truncation
+
+
+def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+  """Adam per network with its own learning rate; each network's gradient is
+  clipped to global norm `max_grad_norm` (as UHC clips the policy's)."""
+  def adam(lr):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
+                       optax.adam(lr))
+  return optax.multi_transform(
+      {"policy": adam(cfg.policy_lr), "value": adam(cfg.value_lr)},
+      lambda params: {k: jax.tree.map(lambda _: k, v)
+                      for k, v in params.items()})
+
+
+def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig) -> Callable:
+  """update(params, opt_state, batch (N,), normaliser, key)
+  -> (params, opt_state, metrics averaged over all SGD steps).
+
+  num_epochs passes; each shuffles the N samples with its own key and takes
+  num_minibatches SGD steps (nested lax.scan).
+  """
+  num_mb = cfg.num_minibatches
+
+  def loss_fn(params, mb: PPOBatch, normaliser):
+    obs = (normalize(normaliser, mb.obs, cfg.obs_clip)
+           if cfg.normalize_observations else mb.obs)
+    log_prob = networks.log_prob(networks.policy_mean(params, obs), mb.action)
+    values = networks.value(params, obs)
+    return compute_ppo_loss(
+        log_prob, mb.old_log_prob, values, mb.old_value, mb.target,
+        mb.advantage, mb.mask, clip_eps=cfg.clip_eps,
+        value_clip_eps=cfg.value_clip_eps,
+        value_loss_coef=cfg.value_loss_coef,
+        normalize_adv=cfg.normalize_advantages)
+
+  grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+  def update(params, opt_state, batch: PPOBatch, normaliser, key):
+    def sgd_step(carry, mb):
+      params, opt_state = carry
+      (_, metrics), grads = grad_fn(params, mb, normaliser)
+      updates, opt_state = optimizer.update(grads, opt_state, params)
+      params = optax.apply_updates(params, updates)
+      metrics = dict(metrics,
+                     **{f"grad_norm/{k}": optax.global_norm(g)
+                        for k, g in grads.items()})
+      return (params, opt_state), metrics
+
+    def epoch(carry, k):
+      n = batch.mask.shape[0]
+      perm = jax.random.permutation(k, n)
+      shuffled = jax.tree.map(
+          lambda x: x[perm].reshape((num_mb, n // num_mb) + x.shape[1:]),
+          batch)
+      return jax.lax.scan(sgd_step, carry, shuffled)
+
+    (params, opt_state), metrics = jax.lax.scan(
+        epoch, (params, opt_state), jax.random.split(key, cfg.num_epochs))
+    return params, opt_state, jax.tree.map(jnp.mean, metrics)
+
+  return update
+
+
+# Train state and iteration -------------------------------------------------
+
+
+@struct.dataclass
+class TrainState:
+  params: Any  # {'policy': ..., 'value': ...}
+  opt_state: Any
+  normaliser: RunningStats
+  sampler: sampling.SamplerState
+  env_state: State  # batched over cfg.num_envs
+  key: jax.Array  # raw uint32 PRNG key
+  iteration: jnp.ndarray  # () int32, iterations done
+  episode_return: jnp.ndarray  # (num_envs,) running return of each episode
+  episode_length: jnp.ndarray  # (num_envs,)
+
+
+def _uses_sampler(env, cfg: PPOConfig) -> bool:
+  return cfg.use_sampler and supports_sampling(env)
+
+
+def make_train_state(key: jax.Array, env, cfg: PPOConfig) -> TrainState:
+  """A fresh TrainState: a pure function of `key` (vmappable over seeds)."""
+  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  k_params, k_env, k_train = jax.random.split(key, 3)
+  params = networks.init(k_params)
+  env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs))
+  num_starts = int(env.num_starts) if _uses_sampler(env, cfg) else 1
+  return TrainState(
+      params=params, opt_state=make_optimizer(cfg).init(params),
+      normaliser=init_normalizer(env.observation_size),
+      sampler=sampling.init_sampler(num_starts), env_state=env_state,
+      key=k_train, iteration=jnp.zeros((), jnp.int32),
+      episode_return=jnp.zeros((cfg.num_envs,)),
+      episode_length=jnp.zeros((cfg.num_envs,)))
+
+
+def _flatten(x):
+  return x.reshape((-1,) + x.shape[2:])
+
+
+def make_train_step(env, cfg: PPOConfig) -> Callable:
+  """train_step(TrainState) -> (TrainState, metrics): one jitted iteration.
+
+  Rollout with the current normaliser and sampler -> normaliser update with
+  the rollout's observations -> values and GAE (new normaliser) -> num_epochs
+  of minibatch SGD -> sampler update with the pre-update values (mode
+  'value') or episode outcomes (mode 'success') -> a flat dict of () metrics.
+  As in Brax, the behaviour log-probabilities are those of the rollout (old
+  normaliser), so the first epoch's ratio is not exactly 1.
+  """
+  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  update = make_update(networks, make_optimizer(cfg), cfg)
+  rollout = make_rollout(env, make_policy_apply(networks, cfg),
+                         cfg.unroll_length)
+  use_sampler = _uses_sampler(env, cfg)
+  tau, mix = cfg.sampler_temperature, cfg.sampler_uniform_mix
+
+  def norm(stats, obs):
+    return normalize(stats, obs, cfg.obs_clip) if cfg.normalize_observations \
+        else obs
+
+  def train_step(ts: TrainState):
+    key, k_roll, k_update = jax.random.split(ts.key, 3)
+    logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
+    env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
+                              k_roll, logits)
+    normaliser = (update_normalizer(ts.normaliser, traj.obs)
+                  if cfg.normalize_observations else ts.normaliser)
+    values = networks.value(ts.params, norm(normaliser, traj.obs))
+    bootstrap = networks.value(ts.params, norm(normaliser, env_state.obs))
+    vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
+                          traj.truncation, cfg.gamma, cfg.lam)
+    batch = PPOBatch(obs=traj.obs, action=traj.action,
+                     old_log_prob=traj.log_prob, old_value=values, target=vs,
+                     advantage=adv, mask=1.0 - traj.truncation)
+    params, opt_state, metrics = update(
+        ts.params, ts.opt_state, jax.tree.map(_flatten, batch), normaliser,
+        k_update)
+
+    sampler = ts.sampler
+    if use_sampler:
+      if cfg.sampler_mode == "value":
+        scores, mask = values, traj.first
+      else:
+        scores, mask = traj.truncation, traj.done
+      sampler = sampling.update_sampler(sampler, traj.start_slot, scores,
+                                        mask, cfg.sampler_decay)
+      metrics.update(sampling.sampler_summary(sampler, tau, mix))
+
+    ep_ret, ep_len, ep_metrics = compute_episode_stats(
+        traj.reward, traj.done, traj.truncation, ts.episode_return,
+        ts.episode_length)
+    metrics.update(ep_metrics)
+    metrics.update({f"env/{k}": jnp.mean(v) for k, v in traj.metrics.items()})
+    metrics.update({
+        "rollout/reward": jnp.mean(traj.reward),
+        "rollout/value": jnp.mean(values),
+        "rollout/advantage_std": jnp.std(adv),
+        "rollout/truncated_frac": jnp.mean(traj.truncation),
+        "policy/entropy": networks.entropy(),
+        "policy/action_abs": jnp.mean(jnp.abs(traj.action)),
+        "normalizer/count": normaliser.count,
+    })
+    new = TrainState(params=params, opt_state=opt_state,
+                     normaliser=normaliser, sampler=sampler,
+                     env_state=env_state, key=key,
+                     iteration=ts.iteration + 1, episode_return=ep_ret,
+                     episode_length=ep_len)
+    return new, metrics
+
+  return jax.jit(train_step)
+
+
+def make_train(env, cfg: PPOConfig, num_iterations: int) -> Callable:
+  """PureJaxRL-style whole run: train(key) -> (TrainState, metrics stacked
+  over iterations). One function, so `jax.jit(jax.vmap(train))(keys)` trains
+  several seeds at once."""
+  train_step = make_train_step(env, cfg)
+
+  def train(key):
+    ts = make_train_state(key, env, cfg)
+    return jax.lax.scan(lambda s, _: train_step(s), ts, None,
+                        length=num_iterations)
+
+  return train
+
+
+def make_eval(env, cfg: PPOConfig) -> Callable:
+  """evaluate(params, normaliser, key) -> metrics of a deterministic (mean
+  action) run of cfg.eval_steps steps over cfg.eval_envs freshly reset envs
+  with uniform starts. Jitted."""
+  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  rollout = make_rollout(env, make_policy_apply(networks, cfg, True),
+                         cfg.eval_steps)
+
+  def evaluate(params, normaliser, key):
+    k_reset, k_roll = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, cfg.eval_envs))
+    _, traj = rollout((params, normaliser), state, k_roll)
+    zeros = jnp.zeros((cfg.eval_envs,))
+    _, _, stats = compute_episode_stats(traj.reward, traj.done,
+                                        traj.truncation, zeros, zeros)
+    out = {"eval/" + k.split("/", 1)[1]: v for k, v in stats.items()}
+    out["eval/reward"] = jnp.mean(traj.reward)
+    return out
+
+  return jax.jit(evaluate)
