@@ -1,0 +1,95 @@
+"""The flow CNN: optical flow -> D-dim embedding phi_t -> 6-D head velocity.
+
+Kin_poly's image feature phi_t is the penultimate embedding of a CNN trained
+to regress the head velocity from optical flow (ResNet-18 on PWC-Net flow in
+the paper). `FlowNet` is a small ResNet of the same shape: a strided 3x3
+stem, one residual basic block per stage (each halving the resolution),
+global average pooling, a dense layer to the D-dim embedding (ReLU) and a
+linear head to the 6 standardized head-velocity numbers. GroupNorm instead
+of BatchNorm keeps the model a pure function of (params, input), with no
+batch statistics to carry or checkpoint.
+
+Input convention (see `egokin.features.train.flow_window`): for frame t the
+input is the flow stack flow[t+2-k .. t+1] (k = `flow_stack`, indices
+clamped into the take) concatenated on channels, divided by a flow scale,
+so that phi_t describes the camera motion from frame t to t+1, the same
+time index as the forward-difference `head_vels[t]`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+def _groups(channels: int) -> int:
+  """GroupNorm groups: up to 8, dividing `channels`."""
+  for g in (8, 4, 2, 1):
+    if channels % g == 0:
+      return g
+  return 1
+
+
+class BasicBlock(nn.Module):
+  """Residual block: two 3x3 convs (the first strided) + a 1x1 shortcut."""
+
+  features: int
+  strides: int = 2
+
+  @nn.compact
+  def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+    s = (self.strides, self.strides)
+    y = nn.Conv(self.features, (3, 3), s, padding="SAME", use_bias=False)(x)
+    y = nn.relu(nn.GroupNorm(num_groups=_groups(self.features))(y))
+    y = nn.Conv(self.features, (3, 3), padding="SAME", use_bias=False)(y)
+    y = nn.GroupNorm(num_groups=_groups(self.features))(y)
+    if x.shape[-1] != self.features or self.strides != 1:
+      x = nn.Conv(self.features, (1, 1), s, use_bias=False)(x)
+      x = nn.GroupNorm(num_groups=_groups(self.features))(x)
+    return nn.relu(x + y)
+
+
+class FlowNet(nn.Module):
+  """Flow (B, H, W, C) -> (velocity (B, out_dim), embedding (B, embed_dim)).
+
+  Attributes:
+    widths: channels of the stem (first entry) and of each residual stage
+      (the rest); every stage halves the resolution, the stem too.
+    embed_dim: D, the size of phi_t.
+    out_dim: regressed outputs (6: head linear + angular velocity,
+      standardized).
+  """
+
+  widths: Sequence[int] = (16, 32, 64, 128)
+  embed_dim: int = 512
+  out_dim: int = 6
+
+  def setup(self):
+    self.stem = nn.Conv(self.widths[0], (3, 3), (2, 2), padding="SAME",
+                        use_bias=False)
+    self.stem_norm = nn.GroupNorm(num_groups=_groups(self.widths[0]))
+    self.blocks = [BasicBlock(w) for w in self.widths[1:]]
+    self.embed = nn.Dense(self.embed_dim)
+    self.head = nn.Dense(self.out_dim)
+
+  def encode(self, x: jnp.ndarray) -> jnp.ndarray:
+    """(B, H, W, C) scaled flow -> (B, embed_dim) embedding phi."""
+    y = nn.relu(self.stem_norm(self.stem(x)))
+    for block in self.blocks:
+      y = block(y)
+    return nn.relu(self.embed(jnp.mean(y, axis=(1, 2))))
+
+  def __call__(self, x: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    phi = self.encode(x)
+    return self.head(phi), phi
+
+
+def make_model(widths: Sequence[int], embed_dim: int,
+               out_dim: int = 6) -> FlowNet:
+  if len(widths) < 1 or any(int(w) <= 0 for w in widths):
+    raise ValueError(f"widths must be positive channel counts, got {widths}")
+  if embed_dim <= 0:
+    raise ValueError(f"embed_dim must be positive, got {embed_dim}")
+  return FlowNet(tuple(int(w) for w in widths), int(embed_dim), int(out_dim))

@@ -1,0 +1,643 @@
+"""Training the flow CNN to regress head velocities; checkpoints; evaluation.
+
+Data. Every frame t of a take gives one example: the flow window
+`flow_window` (flow[t+2-k .. t+1], k = `flow_stack`, clamped) as input and
+the take's `head_vels[t]` (heading-frame linear velocity m/s, head-frame
+angular velocity rad/s, `egokin.observe.camera.head_velocities`) as target.
+Targets are standardized by the training split's per-dimension mean / std,
+flow is divided by its training RMS (`Stats`); both are saved with the
+parameters so the encoder can be used alone.
+
+Training. `make_train_chunk` builds one jitted function running `n` adam
+steps as a `lax.scan` over device-resident data; step s samples its batch
+with `fold_in(key, s)`, so a run resumed from a checkpoint takes the same
+steps as one never stopped. The host loop (`train`) only logs (tqdm,
+TensorBoard scalars `train/loss`, `train/lr`, `eval/*`), saves orbax
+checkpoints every `checkpoint_every` steps under OUT/checkpoints/<step>/
+(with the config as OUT/config.json beside them) and evaluates.
+
+Evaluation (`evaluate`) on held-out takes (the dataset's test split):
+head-velocity RMSE of the CNN against three baselines that see ground
+truth: constant velocity (v_t = v_{t-1}), zero velocity and the training
+mean. Frame 0 of each take is left out for all of them (the constant
+velocity baseline has no previous frame there). RMSEs are reported in
+physical units: `linear` over the 3 linear components (m/s), `angular`
+over the 3 angular ones (rad/s), and `standardized` over all 6 in units of
+the training std (so both kinds count alike).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import typing
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+import tqdm
+
+from egokin import dataset as dataset_lib
+from egokin import io as eio
+from egokin.features import model as model_lib
+
+CONFIG_FILE = "config.json"
+EVAL_FILE = "eval.json"
+CHECKPOINT_DIR = "checkpoints"
+TB_DIR = "tb"
+VEL_DIM = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class FeatureConfig:
+  """Feature CNN: model sizes, optimisation, flow settings.
+
+  The flow settings (method, preset, size) must be those of the dataset's
+  flow files; None takes them from the dataset's manifest at training time
+  (the saved config.json has them filled in), and `egokin features`
+  computes the flow of a new video with them.
+  """
+
+  widths: tuple[int, ...] = (16, 32, 64, 128)  # stem + residual stages
+  embed_dim: int = 512  # D of phi_t (the authors' of_features are 512)
+  flow_stack: int = 1  # consecutive flows per input (1 or 2)
+  learning_rate: float = 1e-3  # adamw peak, warmup + cosine decay
+  warmup_steps: int = 100
+  weight_decay: float = 1e-4
+  batch_size: int = 64
+  steps: int = 3000
+  seed: int = 0
+  log_every: int = 50  # steps per jitted chunk, and per log line
+  checkpoint_every: int = 500
+  max_to_keep: int = 2
+  infer_batch: int = 256  # frames per encoder call at inference
+  flow_method: str | None = None
+  flow_preset: str | None = None
+  flow_width: int | None = None
+  flow_height: int | None = None
+
+  def __post_init__(self):
+    object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
+    for f in ("embed_dim", "flow_stack", "batch_size", "steps", "log_every",
+              "checkpoint_every", "max_to_keep", "infer_batch"):
+      if getattr(self, f) <= 0:
+        raise ValueError(f"FeatureConfig.{f} must be positive, got "
+                         f"{getattr(self, f)}")
+    if not self.widths or any(w <= 0 for w in self.widths):
+      raise ValueError(f"FeatureConfig.widths must be positive, got "
+                       f"{self.widths}")
+    if self.learning_rate <= 0 or self.weight_decay < 0:
+      raise ValueError("FeatureConfig: learning_rate must be > 0 and "
+                       "weight_decay >= 0")
+
+  def to_dict(self) -> dict[str, Any]:
+    d = dataclasses.asdict(self)
+    d["widths"] = list(self.widths)
+    return d
+
+  @classmethod
+  def from_dict(cls, d: Mapping[str, Any], where: str = "config"
+                ) -> "FeatureConfig":
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+      raise ValueError(f"{where}: unknown FeatureConfig fields {unknown}; "
+                       f"expected some of {sorted(names)}")
+    return cls(**d)
+
+  def flow_config(self):
+    """The `FlowConfig` of the inputs (flow fields must be resolved)."""
+    from egokin.observe.flow import FlowConfig  # pylint: disable=import-outside-toplevel
+    if None in (self.flow_method, self.flow_preset, self.flow_width,
+                self.flow_height):
+      raise ValueError("FeatureConfig: flow settings are not resolved (train "
+                       "on a dataset, or set flow_method, flow_preset, "
+                       "flow_width, flow_height)")
+    return FlowConfig(method=self.flow_method, preset=self.flow_preset,
+                      width=self.flow_width, height=self.flow_height)
+
+
+def save_config(path: str, config: FeatureConfig) -> None:
+  eio.atomic_write_json(path, config.to_dict(), sort_keys=True)
+
+
+def load_config(path: str) -> FeatureConfig:
+  """Reads a FeatureConfig JSON (a full or partial set of fields)."""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"{path}: no such config file")
+  try:
+    with open(path, encoding="utf-8") as f:
+      d = json.load(f)
+  except json.JSONDecodeError as e:
+    raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
+  if not isinstance(d, dict):
+    raise eio.FileFormatError(f"{path}: expected a JSON object of config "
+                              "fields")
+  return FeatureConfig.from_dict(d, path)
+
+
+def _parse_value(text: str, annotation: Any, key: str) -> Any:
+  """Parses `text` as a field of type `annotation` (int, float, str, bool,
+  tuple[int, ...], X | None)."""
+  args = typing.get_args(annotation)
+  if type(None) in args:
+    if text.strip().lower() in ("none", "null", ""):
+      return None
+    annotation = next(a for a in args if a is not type(None))
+  origin = typing.get_origin(annotation)
+  try:
+    if origin is tuple:
+      elem = typing.get_args(annotation)[0]
+      return tuple(elem(s) for s in text.replace(" ", "").strip("()[]")
+                   .split(",") if s)
+    if annotation is bool:
+      if text.lower() not in ("true", "false", "1", "0"):
+        raise ValueError(text)
+      return text.lower() in ("true", "1")
+    return annotation(text)
+  except ValueError:
+    raise ValueError(f"--set {key}={text}: expected a value of type "
+                     f"{getattr(annotation, '__name__', annotation)}") from None
+
+
+def apply_overrides(config: FeatureConfig,
+                    overrides: Iterable[str]) -> FeatureConfig:
+  """`config` with "key=value" overrides (the CLI's --set) applied."""
+  hints = typing.get_type_hints(FeatureConfig)
+  changes = {}
+  for item in overrides:
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep:
+      raise ValueError(f"--set {item!r}: expected key=value")
+    if key not in hints:
+      raise ValueError(f"--set {item!r}: unknown field {key!r}; expected one "
+                       f"of {sorted(hints)}")
+    changes[key] = _parse_value(value.strip(), hints[key], key)
+  return dataclasses.replace(config, **changes)
+
+
+def resolve_flow(config: FeatureConfig,
+                 manifest: dataset_lib.Manifest) -> FeatureConfig:
+  """Fills unset flow settings from the dataset; refuses a mismatch."""
+  fc = manifest.flow_config()
+  if fc is None:
+    raise ValueError(f"{manifest.root}: the dataset records no flow settings "
+                     "(is it an egokin dataset directory?)")
+  want = {"flow_method": fc.method, "flow_preset": fc.preset,
+          "flow_width": fc.width, "flow_height": fc.height}
+  for k, v in want.items():
+    if getattr(config, k) is not None and getattr(config, k) != v:
+      raise ValueError(f"FeatureConfig.{k}={getattr(config, k)!r} but the "
+                       f"dataset {manifest.root} has flow {k[5:]}={v!r}")
+  return dataclasses.replace(config, **want)
+
+
+# ----------------------------------------------------------------------------
+# Data.
+
+
+class Stats(NamedTuple):
+  """Input / target normalisation, fit on the training split."""
+
+  target_mean: np.ndarray  # (6,)
+  target_std: np.ndarray  # (6,)
+  flow_scale: np.ndarray  # () pixels: RMS of the training flow
+
+
+class FlowData(NamedTuple):
+  """Frames of several takes, ready for batching.
+
+  flows: (F, H, W, 2) float16, the takes' flows one after another.
+  windows: (M, k) int32 indices into `flows`, the input of each example.
+  targets: (M, 6) float32 head velocities.
+  take: (M,) int32 index of the example's take in `names`.
+  frame: (M,) int32 frame index in its take.
+  names: take names.
+  """
+
+  flows: np.ndarray
+  windows: np.ndarray
+  targets: np.ndarray
+  take: np.ndarray
+  frame: np.ndarray
+  names: tuple[str, ...]
+
+
+def flow_window(num_frames: int, stack: int) -> np.ndarray:
+  """Flow indices (T, k) of each frame's input: t+2-k .. t+1, clamped.
+
+  flow[t+1] is the motion of frame t -> t+1, the interval of the forward-
+  difference head velocity at t (the last frame reuses flow[T-1], as
+  head_vels[T-1] repeats head_vels[T-2]).
+  """
+  t = np.arange(num_frames)[:, None]
+  offsets = np.arange(2 - stack, 2)[None, :]
+  return np.clip(t + offsets, 0, num_frames - 1).astype(np.int32)
+
+
+def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
+               stack: int, progress: bool = False) -> FlowData:
+  """Flows and head-velocity targets of the takes `names`."""
+  flows, windows, targets, take, frame = [], [], [], [], []
+  offset = 0
+  for i, name in enumerate(tqdm.tqdm(names, desc="loading flow", unit="take",
+                                     disable=not progress)):
+    f = dataset_lib.take_flow(manifest.takes[name])
+    v = np.asarray(ds.takes[name]["head_vels"], np.float32)
+    n = f.shape[0]
+    if v.shape[0] != n:
+      raise ValueError(f"take {name!r}: {n} flow frames but {v.shape[0]} "
+                       "head_vels rows")
+    flows.append(f.astype(np.float16))
+    windows.append(flow_window(n, stack) + offset)
+    targets.append(v)
+    take.append(np.full(n, i, np.int32))
+    frame.append(np.arange(n, dtype=np.int32))
+    offset += n
+  if not flows:
+    raise ValueError("load_split: no takes")
+  return FlowData(np.concatenate(flows), np.concatenate(windows),
+                  np.concatenate(targets), np.concatenate(take),
+                  np.concatenate(frame), tuple(names))
+
+
+def fit_stats(data: FlowData) -> Stats:
+  mean = data.targets.mean(0)
+  std = np.maximum(data.targets.std(0), 1e-3)
+  rms = np.sqrt(np.mean(np.square(data.flows.astype(np.float32))))
+  return Stats(mean.astype(np.float32), std.astype(np.float32),
+               np.float32(max(float(rms), 1e-3)))
+
+
+def make_input(flows: jnp.ndarray, windows: jnp.ndarray,
+               flow_scale: jnp.ndarray) -> jnp.ndarray:
+  """Network input of a batch.
+
+  Args:
+    flows: (F, H, W, 2) flow, pixels.
+    windows: (B, k) indices into `flows`.
+    flow_scale: () pixels.
+
+  Returns:
+    (B, H, W, 2k) float32, flows of the window stacked on channels, scaled.
+  """
+  x = jnp.asarray(flows)[windows].astype(jnp.float32)  # (B, k, H, W, 2)
+  b, k, h, w, c = x.shape
+  x = jnp.transpose(x, (0, 2, 3, 1, 4)).reshape(b, h, w, k * c)
+  return x / flow_scale
+
+
+# ----------------------------------------------------------------------------
+# Optimisation.
+
+
+def make_optimizer(config: FeatureConfig) -> optax.GradientTransformation:
+  schedule = optax.warmup_cosine_decay_schedule(
+      0.0, config.learning_rate, min(config.warmup_steps, config.steps),
+      config.steps, end_value=0.05 * config.learning_rate)
+  return optax.adamw(schedule, weight_decay=config.weight_decay)
+
+
+def learning_rate(config: FeatureConfig, step: int) -> float:
+  schedule = optax.warmup_cosine_decay_schedule(
+      0.0, config.learning_rate, min(config.warmup_steps, config.steps),
+      config.steps, end_value=0.05 * config.learning_rate)
+  return float(schedule(step))
+
+
+def make_model(config: FeatureConfig) -> model_lib.FlowNet:
+  return model_lib.make_model(config.widths, config.embed_dim, VEL_DIM)
+
+
+def init_state(config: FeatureConfig, model: model_lib.FlowNet,
+               optimizer: optax.GradientTransformation,
+               input_shape: tuple[int, int, int]) -> dict[str, Any]:
+  """{"step", "params", "opt_state"} at step 0; input_shape (H, W, C)."""
+  params = model.init(jax.random.PRNGKey(config.seed),
+                      jnp.zeros((1,) + tuple(input_shape)))["params"]
+  return {"step": jnp.asarray(0, jnp.int32), "params": params,
+          "opt_state": optimizer.init(params)}
+
+
+def compute_loss(params, model: model_lib.FlowNet, x: jnp.ndarray,
+                 y: jnp.ndarray) -> jnp.ndarray:
+  """MSE of standardized head velocities.
+
+  Args:
+    params: FlowNet parameters.
+    model: the FlowNet.
+    x: (B, H, W, C) network input (`make_input`).
+    y: (B, 6) standardized targets.
+
+  Returns:
+    () mean over batch and dimensions of (prediction - y)^2.
+  """
+  pred, _ = model.apply({"params": params}, x)
+  return jnp.mean(jnp.square(pred - y))
+
+
+def make_train_chunk(model: model_lib.FlowNet,
+                     optimizer: optax.GradientTransformation,
+                     config: FeatureConfig, data: FlowData, stats: Stats):
+  """A jitted `chunk(state, key, n) -> (state, losses (n,))` of n steps.
+
+  The training data live on the device; step s draws `batch_size` examples
+  uniformly with `fold_in(key, s)`. `n` is static (one compile per chunk
+  length).
+  """
+  flows = jnp.asarray(data.flows)
+  windows = jnp.asarray(data.windows)
+  y_all = jnp.asarray((data.targets - stats.target_mean) / stats.target_std)
+  scale = jnp.asarray(stats.flow_scale)
+  m = windows.shape[0]
+
+  def step(state, key):
+    k = jax.random.fold_in(key, state["step"])
+    idx = jax.random.randint(k, (config.batch_size,), 0, m)
+    x = make_input(flows, windows[idx], scale)
+    loss, grads = jax.value_and_grad(compute_loss)(state["params"], model, x,
+                                                   y_all[idx])
+    updates, opt_state = optimizer.update(grads, state["opt_state"],
+                                          state["params"])
+    params = optax.apply_updates(state["params"], updates)
+    return {"step": state["step"] + 1, "params": params,
+            "opt_state": opt_state}, loss
+
+  def chunk(state, key, n):
+    return jax.lax.scan(lambda s, _: step(s, key), state, None, length=n)
+
+  return jax.jit(chunk, static_argnums=2)
+
+
+# ----------------------------------------------------------------------------
+# Prediction and evaluation.
+
+
+def make_predict(model: model_lib.FlowNet):
+  """Jitted (params, x (B, H, W, C)) -> (velocity std (B, 6), phi (B, D))."""
+  return jax.jit(lambda params, x: model.apply({"params": params}, x))
+
+
+def predict(predict_fn, params, stats: Stats, flows: np.ndarray,
+            windows: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
+  """Head velocities (M, 6) in m/s, rad/s and embeddings (M, D).
+
+  Batches are padded to `batch` so the encoder compiles once.
+  """
+  flows = jnp.asarray(flows)
+  vel, phi = [], []
+  m = windows.shape[0]
+  for s in range(0, m, batch):
+    w = windows[s:s + batch]
+    n = w.shape[0]
+    if n < batch:
+      w = np.concatenate([w, np.repeat(w[-1:], batch - n, 0)])
+    v, p = predict_fn(params, make_input(flows, jnp.asarray(w),
+                                         stats.flow_scale))
+    vel.append(np.asarray(v)[:n])
+    phi.append(np.asarray(p)[:n])
+  vel = np.concatenate(vel) * stats.target_std + stats.target_mean
+  return vel.astype(np.float32), np.concatenate(phi).astype(np.float32)
+
+
+def compute_rmse(pred: np.ndarray, target: np.ndarray,
+                 std: np.ndarray) -> dict[str, Any]:
+  """RMSEs of (M, 6) head velocities.
+
+  Returns:
+    {"linear": m/s over dims 0-2, "angular": rad/s over dims 3-5,
+     "standardized": over all 6 after dividing by `std` (6,),
+     "per_dim": [6] in physical units}.
+  """
+  e = np.asarray(pred, np.float64) - np.asarray(target, np.float64)
+  return {"linear": float(np.sqrt(np.mean(e[:, :3] ** 2))),
+          "angular": float(np.sqrt(np.mean(e[:, 3:] ** 2))),
+          "standardized": float(np.sqrt(np.mean((e / std) ** 2))),
+          "per_dim": np.sqrt(np.mean(e ** 2, 0)).tolist()}
+
+
+def baseline_predictions(data: FlowData, train_mean: np.ndarray
+                         ) -> dict[str, np.ndarray]:
+  """Ground-truth baselines (M, 6): constant velocity (v_t = v_{t-1}, frame
+  0 keeps v_0), zero velocity, the training mean."""
+  prev = np.roll(data.targets, 1, axis=0)
+  first = data.frame == 0
+  prev[first] = data.targets[first]
+  return {"constant_velocity": prev,
+          "zero_velocity": np.zeros_like(data.targets),
+          "mean_velocity": np.broadcast_to(train_mean,
+                                           data.targets.shape).copy()}
+
+
+def evaluate(predict_fn, params, stats: Stats, data: FlowData,
+             batch: int) -> dict[str, Any]:
+  """RMSE of the CNN and of the baselines on `data` (frames t >= 1)."""
+  pred, _ = predict(predict_fn, params, stats, data.flows, data.windows,
+                    batch)
+  keep = data.frame >= 1
+  out = {"frames": int(keep.sum()), "takes": list(data.names),
+         "cnn": compute_rmse(pred[keep], data.targets[keep],
+                             stats.target_std)}
+  for k, v in baseline_predictions(data, stats.target_mean).items():
+    out[k] = compute_rmse(v[keep], data.targets[keep], stats.target_std)
+  return out
+
+
+# ----------------------------------------------------------------------------
+# Checkpoints.
+
+
+def _manager(run_dir: str, config: FeatureConfig | None = None
+             ) -> ocp.CheckpointManager:
+  keep = None if config is None else config.max_to_keep
+  return ocp.CheckpointManager(
+      os.path.abspath(os.path.join(run_dir, CHECKPOINT_DIR)),
+      options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
+
+
+def latest_step(run_dir: str) -> int | None:
+  """The latest checkpoint step under run_dir/checkpoints (None if none)."""
+  d = os.path.join(run_dir, CHECKPOINT_DIR)
+  if not os.path.isdir(d):
+    return None
+  steps = [int(s) for s in os.listdir(d) if s.isdigit()
+           and os.path.isdir(os.path.join(d, s))]
+  return max(steps) if steps else None
+
+
+def _stats_tree(stats: Stats) -> dict[str, np.ndarray]:
+  return {k: np.asarray(v, np.float32) for k, v in stats._asdict().items()}
+
+
+def save_checkpoint(run_dir: str, config: FeatureConfig,
+                    state: Mapping[str, Any], stats: Stats) -> int:
+  """Saves state (+ stats) as checkpoints/<step>/ and config.json beside."""
+  step = int(state["step"])
+  save_config(os.path.join(run_dir, CONFIG_FILE), config)
+  mgr = _manager(run_dir, config)
+  mgr.save(step, args=ocp.args.StandardSave(
+      {**dict(state), "stats": _stats_tree(stats)}), force=True)
+  mgr.wait_until_finished()
+  mgr.close()
+  return step
+
+
+def restore_checkpoint(run_dir: str, target: Mapping[str, Any] | None = None,
+                       step: int | None = None) -> dict[str, Any]:
+  """Restores checkpoints/<step> (default the latest) of a run directory.
+
+  With `target` (a state like `init_state`'s, arrays or shape structs) the
+  full training state is restored with its structure; without, a plain
+  dict. The result has a `Stats` under "stats".
+
+  Raises:
+    FileNotFoundError: no such directory or no checkpoint in it.
+  """
+  if not os.path.isdir(run_dir):
+    raise FileNotFoundError(f"{run_dir}: no such checkpoint directory")
+  step = latest_step(run_dir) if step is None else step
+  if step is None:
+    raise FileNotFoundError(f"{run_dir}: no checkpoint in "
+                            f"{os.path.join(run_dir, CHECKPOINT_DIR)}")
+  mgr = _manager(run_dir)
+  if target is None:
+    raw = mgr.restore(step, args=ocp.args.StandardRestore())
+  else:
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct,
+                            {**dict(target), "stats": _stats_tree(
+                                Stats(np.zeros(VEL_DIM), np.ones(VEL_DIM),
+                                      np.float32(1)))})
+    raw = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+  mgr.close()
+  raw = dict(raw)
+  s = raw.pop("stats")
+  raw["stats"] = Stats(np.asarray(s["target_mean"], np.float32),
+                       np.asarray(s["target_std"], np.float32),
+                       np.asarray(s["flow_scale"], np.float32))
+  return raw
+
+
+def export_checkpoint(run_dir: str, out_dir: str,
+                      step: int | None = None) -> str:
+  """Writes an inference-only copy (params + stats, no optimizer state) of a
+  run's checkpoint to out_dir, with config.json (and eval.json if any)."""
+  config = load_config(os.path.join(run_dir, CONFIG_FILE))
+  raw = restore_checkpoint(run_dir, step=step)
+  mgr = _manager(out_dir, dataclasses.replace(config, max_to_keep=1))
+  mgr.save(int(raw["step"]), args=ocp.args.StandardSave(
+      {"step": np.asarray(raw["step"]), "params": raw["params"],
+       "stats": _stats_tree(raw["stats"])}), force=True)
+  mgr.wait_until_finished()
+  mgr.close()
+  save_config(os.path.join(out_dir, CONFIG_FILE), config)
+  ev = os.path.join(run_dir, EVAL_FILE)
+  if os.path.isfile(ev):
+    with open(ev, encoding="utf-8") as f:
+      eio.atomic_write_text(os.path.join(out_dir, EVAL_FILE), f.read())
+  return out_dir
+
+
+# ----------------------------------------------------------------------------
+# The run.
+
+
+def _summary_writer(run_dir: str):
+  from tensorboardX import SummaryWriter  # pylint: disable=import-outside-toplevel
+  return SummaryWriter(os.path.join(run_dir, TB_DIR))
+
+
+def _log_eval(writer, step: int, ev: Mapping[str, Any]) -> None:
+  for method in ("cnn", "constant_velocity", "zero_velocity",
+                 "mean_velocity"):
+    for k in ("linear", "angular", "standardized"):
+      writer.add_scalar(f"eval/{method}/rmse_{k}", ev[method][k], step)
+
+
+def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
+          resume: str | None = None, progress: bool = True,
+          log_fn=None) -> dict[str, Any]:
+  """Trains the flow CNN on a dataset directory; returns the final eval.
+
+  Args:
+    config: the run's settings (flow fields resolved from the dataset).
+    data_dir: a dataset made by `egokin.dataset.build_dataset`.
+    out_dir: run directory: config.json, checkpoints/, tb/, eval.json.
+    resume: a run directory whose latest checkpoint to continue from (may
+      be `out_dir`); its stats are reused.
+    progress: tqdm bar.
+    log_fn: optional `fn(step, metrics)` called after every chunk.
+
+  Returns:
+    The evaluation dict written to out_dir/eval.json (with "step").
+
+  Raises:
+    ValueError: out_dir already has checkpoints and `resume` is not given,
+      or the data has no train / test takes.
+  """
+  ds, manifest = dataset_lib.load_dataset(data_dir)
+  config = resolve_flow(config, manifest)
+  if resume is None and latest_step(out_dir) is not None:
+    raise ValueError(f"{out_dir}: already holds checkpoints; pass --resume "
+                     f"{out_dir} to continue, or choose another --out")
+  if not ds.train or not ds.test:
+    raise ValueError(f"{data_dir}: needs train and test takes (has "
+                     f"{len(ds.train)} / {len(ds.test)})")
+  train_data = load_split(ds, manifest, ds.train, config.flow_stack, progress)
+  test_data = load_split(ds, manifest, ds.test, config.flow_stack, progress)
+  model = make_model(config)
+  optimizer = make_optimizer(config)
+  h, w = train_data.flows.shape[1:3]
+  state = init_state(config, model, optimizer, (h, w, 2 * config.flow_stack))
+  stats = fit_stats(train_data)
+  if resume is not None:
+    raw = restore_checkpoint(resume, target=state)
+    stats = raw.pop("stats")
+    state = raw
+  os.makedirs(out_dir, exist_ok=True)
+  save_config(os.path.join(out_dir, CONFIG_FILE), config)
+  chunk = make_train_chunk(model, optimizer, config, train_data, stats)
+  predict_fn = make_predict(model)
+  key = jax.random.PRNGKey(config.seed + 1)
+  writer = _summary_writer(out_dir)
+  step = int(state["step"])
+  bar = tqdm.tqdm(total=config.steps, initial=step, desc="train features",
+                  unit="step", disable=not progress)
+  last_saved = step
+  try:
+    while step < config.steps:
+      n = min(config.log_every, config.steps - step,
+              config.checkpoint_every - step % config.checkpoint_every)
+      state, losses = chunk(state, key, n)
+      step = int(state["step"])
+      loss = float(jnp.mean(losses))
+      writer.add_scalar("train/loss", loss, step)
+      writer.add_scalar("train/lr", learning_rate(config, step), step)
+      bar.update(n)
+      bar.set_postfix(loss=f"{loss:.4f}")
+      if log_fn is not None:
+        log_fn(step, {"train/loss": loss})
+      if step % config.checkpoint_every == 0 or step == config.steps:
+        save_checkpoint(out_dir, config, state, stats)
+        last_saved = step
+        ev = evaluate(predict_fn, state["params"], stats, test_data,
+                      config.infer_batch)
+        _log_eval(writer, step, ev)
+  finally:
+    bar.close()
+  if last_saved != step:
+    save_checkpoint(out_dir, config, state, stats)
+  ev = evaluate(predict_fn, state["params"], stats, test_data,
+                config.infer_batch)
+  ev["step"] = step
+  ev["data"] = os.path.abspath(data_dir)
+  ev["train_takes"] = list(ds.train)
+  _log_eval(writer, step, ev)
+  writer.close()
+  eio.atomic_write_json(os.path.join(out_dir, EVAL_FILE), ev)
+  return ev
