@@ -54,11 +54,13 @@ def compute_gae(rewards: jnp.ndarray, values: jnp.ndarray,
     values: (T, B), V(obs[t]); bootstrap_value: (B,), V(obs[T]).
     gamma, lam: discount and GAE lambda.
   Returns:
-    (vs, advantages), each (T, B), gradients stopped. vs[t] are the value
-    targets (lambda-returns); advantages[t] = r_t + gamma (1 - term_t) vs[t+1]
-    - values[t]. At truncated steps both carry no information: the TD error is
-    set to 0 (so vs = values, advantages = 0) and the recursion restarts, and
-    the losses mask these steps out.
+    (vs, advantages), each (T, B), gradients stopped. With the TD error
+    delta_t = r_t + gamma (1 - term_t) V_{t+1} - V_t, advantages[t] =
+    delta_t + gamma lam (1 - done_t) advantages[t+1] (standard GAE, as UHC /
+    PureJaxRL; Brax instead uses r_t + gamma vs[t+1] - V_t) and vs = values +
+    advantages are the value targets (lambda-returns). At truncated steps both
+    carry no information: delta is set to 0 (so vs = values, advantages = 0),
+    the recursion restarts, and the losses mask these steps out.
   """
   termination = dones * (1.0 - truncations)
   keep = 1.0 - truncations
@@ -73,9 +75,7 @@ def compute_gae(rewards: jnp.ndarray, values: jnp.ndarray,
   _, vs_minus_v = jax.lax.scan(body, jnp.zeros_like(bootstrap_value),
                                (deltas, termination, keep), reverse=True)
   vs = vs_minus_v + values
-  vs_t1 = jnp.concatenate([vs[1:], bootstrap_value[None]], axis=0)
-  adv = (rewards + gamma * (1.0 - termination) * vs_t1 - values) * keep
-  return jax.lax.stop_gradient(vs), jax.lax.stop_gradient(adv)
+  return jax.lax.stop_gradient(vs), jax.lax.stop_gradient(vs_minus_v)
 
 
 def _masked_mean(x: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:

@@ -1,0 +1,132 @@
+"""Orbax checkpoints of a `TrainState` plus its config, and clean stops.
+
+Layout: DIR/ckpt_<iteration>/{state, config} (orbax `CheckpointManager`, step
+prefix 'ckpt'); orbax writes each step into a temporary folder and renames it
+when complete, so a crash never leaves a half-written `ckpt_<i>`. The config
+item is the `PPOConfig` as JSON. The env state is stored through
+`env.save_state` (vmapped over envs) when the env has it, and rebuilt with
+`env.load_state`; otherwise the whole batched `State` is stored.
+
+`StopRequest` turns SIGINT / SIGTERM into a flag the host loop polls, so it
+can write a checkpoint and return; a second signal raises KeyboardInterrupt.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+from egokin.envs.base import supports_save_state
+
+STEP_PREFIX = "ckpt"
+
+
+def _to_saved(ts, env):
+  if env is not None and supports_save_state(env):
+    return ts.replace(env_state=jax.vmap(env.save_state)(ts.env_state))
+  return ts
+
+
+def _from_saved(saved, env):
+  if env is not None and supports_save_state(env):
+    return saved.replace(env_state=jax.vmap(env.load_state)(saved.env_state))
+  return saved
+
+
+class Checkpointer:
+  """Saves / restores TrainStates in `directory`, keeping `max_to_keep`."""
+
+  def __init__(self, directory: str, max_to_keep: int | None = 3, env=None,
+               read_only: bool = False):
+    self.directory = os.path.abspath(directory)
+    self.env = env
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, step_prefix=STEP_PREFIX,
+        enable_async_checkpointing=False, read_only=read_only,
+        create=not read_only, save_interval_steps=0 if read_only else 1)
+    self._manager = ocp.CheckpointManager(
+        self.directory, options=options, item_names=("state", "config"))
+
+  def latest_step(self) -> int | None:
+    return self._manager.latest_step()
+
+  def all_steps(self) -> list[int]:
+    return list(self._manager.all_steps())
+
+  def save(self, ts, cfg) -> bool:
+    """Saves `ts` under its iteration; False if that step already exists."""
+    step = int(ts.iteration)
+    if step in self._manager.all_steps():
+      return False
+    self._manager.save(step, args=ocp.args.Composite(
+        state=ocp.args.StandardSave(_to_saved(ts, self.env)),
+        config=ocp.args.JsonSave(cfg.to_dict())))
+    self._manager.wait_until_finished()
+    return True
+
+  def restore(self, step: int, template) -> tuple[Any, dict]:
+    """(TrainState, config dict) of `step`; `template` gives the structure
+    (a TrainState built from the same env and config, e.g. a fresh one)."""
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct,
+                            _to_saved(template, self.env))
+    out = self._manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract),
+        config=ocp.args.JsonRestore()))
+    return _from_saved(out.state, self.env), dict(out.config)
+
+  def close(self) -> None:
+    self._manager.close()
+
+
+def restore_latest(directory: str, template, env=None):
+  """(TrainState, config dict) of the newest checkpoint in `directory`, or
+  None when there is none."""
+  if not os.path.isdir(directory):
+    return None
+  ckpt = Checkpointer(directory, max_to_keep=None, env=env, read_only=True)
+  try:
+    step = ckpt.latest_step()
+    return None if step is None else ckpt.restore(step, template)
+  finally:
+    ckpt.close()
+
+
+class StopRequest:
+  """Context manager: SIGINT / SIGTERM set `requested` instead of killing.
+
+  The previous handlers come back on exit. A second signal while a stop is
+  pending restores them and raises KeyboardInterrupt (a way out if the loop
+  hangs). Outside the main thread (where handlers cannot be set) it does
+  nothing.
+  """
+
+  def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)):
+    self.signals = tuple(signals)
+    self.requested = False
+    self.signum: int | None = None
+    self._previous: dict[int, Any] = {}
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      self._restore()
+      raise KeyboardInterrupt(f"second signal {signum}: stopping now")
+    self.requested, self.signum = True, signum
+
+  def _restore(self):
+    for s, h in self._previous.items():
+      signal.signal(s, h)
+    self._previous = {}
+
+  def __enter__(self) -> "StopRequest":
+    if threading.current_thread() is threading.main_thread():
+      for s in self.signals:
+        self._previous[s] = signal.signal(s, self._handle)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self._restore()

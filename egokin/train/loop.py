@@ -1,0 +1,144 @@
+"""The host loop: build or restore a TrainState, run jitted iterations, log
+through one `progress_fn(iteration, metrics)`, checkpoint, stop cleanly.
+
+The loop only moves metrics to the host, evaluates, logs and checkpoints; all
+training work is in the jitted `train_step` (`egokin.train.ppo`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from egokin.io import atomic_write_json
+from egokin.train.checkpoint import Checkpointer, StopRequest, restore_latest
+from egokin.train.config import PPOConfig
+from egokin.train.ppo import (TrainState, make_eval, make_train_state,
+                              make_train_step)
+
+ProgressFn = Callable[[int, dict], None]
+
+
+class DefaultProgress:
+  """tqdm bar + TensorBoard scalars (tensorboardX) + DIR/metrics.jsonl."""
+
+  def __init__(self, out_dir: str, total: int, initial: int = 0):
+    from tensorboardX import SummaryWriter
+    from tqdm.auto import tqdm
+    self._bar = tqdm(total=total, initial=initial, desc="ppo", unit="it")
+    self._writer = SummaryWriter(os.path.join(out_dir, "tb"))
+    self._jsonl = open(os.path.join(out_dir, "metrics.jsonl"), "a",
+                       encoding="utf-8")
+
+  def __call__(self, iteration: int, metrics: dict) -> None:
+    for k, v in metrics.items():
+      self._writer.add_scalar(k, v, iteration)
+    row = {"iteration": iteration,
+           **{k: (None if math.isnan(v) else v) for k, v in metrics.items()}}
+    self._jsonl.write(json.dumps(row) + "\n")
+    self._jsonl.flush()
+    self._bar.set_postfix(ret=f"{metrics.get('episode/return', math.nan):.3g}",
+                          refresh=False)
+    self._bar.update(1)
+
+  def close(self) -> None:
+    self._bar.close()
+    self._writer.close()
+    self._jsonl.close()
+
+
+def _to_host(metrics: dict) -> dict[str, float]:
+  return {k: float(v) for k, v in jax.device_get(metrics).items()}
+
+
+def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
+  fresh = make_train_state(jax.random.PRNGKey(cfg.seed), env, cfg)
+  if not resume:
+    if ckpt.latest_step() is not None:
+      raise FileExistsError(
+          f"{out_dir} already holds checkpoints (latest ckpt_"
+          f"{ckpt.latest_step()}); pass resume=True to continue from them or "
+          f"choose another out_dir")
+    return fresh
+  source = out_dir if resume is True else str(resume)
+  restored = restore_latest(source, fresh, env)
+  if restored is None:
+    raise FileNotFoundError(f"no checkpoint to resume from in {source}")
+  ts, saved = restored
+  changed = {k: (v, cfg.to_dict()[k]) for k, v in saved.items()
+             if cfg.to_dict().get(k) != v}
+  if changed:
+    warnings.warn(f"resuming with a config that differs from the saved one "
+                  f"(saved, now): {changed}")
+  return ts
+
+
+def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
+          progress_fn: ProgressFn | None = None,
+          train_step: Callable | None = None
+          ) -> tuple[TrainState, list[tuple[int, dict]]]:
+  """Trains until cfg.total_iterations iterations are done.
+
+  Args:
+    env: the env (`egokin.envs.Env`).
+    cfg: the run's config; written to out_dir/config.json and into every
+      checkpoint.
+    out_dir: checkpoints (ckpt_<iteration>/), config.json and, with the
+      default progress, tb/ and metrics.jsonl.
+    resume: None / False: start fresh (refuses a dir with checkpoints); True:
+      continue from the newest checkpoint in out_dir; a path: continue from
+      the newest checkpoint there (new checkpoints go to out_dir).
+    progress_fn: called as progress_fn(iteration, metrics) after every
+      iteration, `iteration` counting iterations done (1-based) and metrics
+      host floats. Default: `DefaultProgress`.
+    train_step: a prebuilt `make_train_step(env, cfg)` (to share one
+      compilation between runs); built here when None.
+  Returns:
+    (final TrainState, [(iteration, metrics), ...] of the iterations run
+    here). A SIGINT / SIGTERM stops after the current iteration with a
+    checkpoint.
+  """
+  os.makedirs(out_dir, exist_ok=True)
+  ckpt = Checkpointer(out_dir, cfg.keep_checkpoints, env)
+  own_progress = progress_fn is None
+  try:
+    ts = _initial_state(env, cfg, out_dir, resume, ckpt)
+    atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
+    step = train_step if train_step is not None else make_train_step(env, cfg)
+    evaluate = make_eval(env, cfg) if cfg.eval_every else None
+    eval_key = jax.random.PRNGKey(cfg.seed + 1)
+    if own_progress:
+      progress_fn = DefaultProgress(out_dir, cfg.total_iterations,
+                                    int(ts.iteration))
+    history = []
+    with StopRequest() as stop:
+      while int(ts.iteration) < cfg.total_iterations:
+        ts, metrics = step(ts)
+        it = int(ts.iteration)
+        if evaluate is not None and it % cfg.eval_every == 0:
+          metrics = dict(metrics, **evaluate(
+              ts.params, ts.normaliser, jax.random.fold_in(eval_key, it)))
+        metrics = _to_host(metrics)
+        history.append((it, metrics))
+        progress_fn(it, metrics)
+        if it % cfg.checkpoint_every == 0 or stop.requested:
+          ckpt.save(ts, cfg)
+        if stop.requested:
+          break
+      ckpt.save(ts, cfg)
+  finally:
+    ckpt.close()
+    if own_progress and isinstance(progress_fn, DefaultProgress):
+      progress_fn.close()
+  return ts, history
+
+
+def history_array(history: list[tuple[int, dict]], key: str) -> np.ndarray:
+  """One metric over the iterations of a history, as a float array."""
+  return np.array([m[key] for _, m in history], dtype=np.float64)
