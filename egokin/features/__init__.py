@@ -16,12 +16,12 @@ from egokin.features.train import export_checkpoint
 from egokin.features.train import flow_window
 from egokin.features.train import load_config
 from egokin.features.train import restore_checkpoint
-from egokin.features.train import train
+from egokin.features.train import train as train_features
 
 __all__ = [
     "Encoder", "FeatureConfig", "FlowNet", "apply_overrides",
     "default_checkpoint", "encode_flow", "evaluate", "export_checkpoint",
     "flow_window", "load_config", "load_encoder", "restore_checkpoint",
-    "train", "video_features", "write_dataset_features",
+    "train_features", "video_features", "write_dataset_features",
     "write_video_features",
 ]

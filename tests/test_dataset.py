@@ -1,0 +1,129 @@
+"""The on-disk egocentric dataset: build, authors' reader round trip, splits,
+manifest files, relative poses. The tiny dataset fixture (32x32, 3 short
+clips) is built once per session and shared with test_features.py.
+Skipped without a headless GL backend."""
+
+import dataclasses
+import functools
+import os
+
+import numpy as np
+import pytest
+
+from egokin import dataset
+from egokin.motion import authors
+
+SIZE = 32
+FRAMES = 24
+
+
+@functools.lru_cache(maxsize=None)
+def build_tiny_dataset(root: str) -> str:
+  """3 short clips (walk train, push train, crouch test) at 32x32 in root."""
+  from egokin.motion import library, synth
+  clips = []
+  for i, kind in enumerate(("walk", "push", "crouch")):
+    c = synth.synthesize(kind, 1, 0.6, 0.8, name=f"{kind}-{i:02d}")
+    n = min(FRAMES, c.num_frames)
+    clips.append(dataclasses.replace(
+        c, qpos=c.qpos[:n], qvel=c.qvel[:n], body_pos=c.body_pos[:n],
+        body_quat=c.body_quat[:n], head_pose=c.head_pose[:n],
+        obj_pose=None if c.obj_pose is None else c.obj_pose[:n]))
+  lib = library.from_clips(clips, split=("train", "train", "test"))
+  out = os.path.join(root, "tiny_dataset")
+  dataset.build_dataset(lib, out, dataset.DatasetConfig(size=SIZE, seed=3),
+                        progress=False)
+  return out
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+  from egokin.observe import render
+  try:
+    render.select_gl_backend()
+  except render.RenderBackendError as e:
+    pytest.skip(f"no headless GL backend: {e}")
+  return build_tiny_dataset(str(tmp_path_factory.getbasetemp()))
+
+
+def test_round_trip_through_authors_reader(tiny_dataset):
+  raw = dataset.read_manifest_json(tiny_dataset)
+  ds = authors.read_authors_dataset(
+      os.path.join(tiny_dataset, raw["dataset"]),
+      os.path.join(tiny_dataset, raw["meta"]))
+  assert ds.train == ("walk-00", "push-01")
+  assert ds.test == ("crouch-02",)
+  assert ds.fps == 30.0
+  for name, take in ds.takes.items():
+    t = take["qpos"].shape[0]
+    for key, value in take.items():
+      if isinstance(value, np.ndarray):
+        assert value.shape[0] == t, (name, key)
+    assert take["head_vels"].shape == (t, 6)
+    assert take["obj_pose"].shape == (t, 7)
+    assert take["wbpos"].shape == (t, 72)
+    np.testing.assert_allclose(np.linalg.norm(take["cam_pose"][:, 3:], axis=1),
+                               1.0, atol=1e-5)
+  push = ds.takes["push-01"]
+  assert push["obj_class"] == 1
+  np.testing.assert_array_equal(push["action_one_hot"][:, 1], 1.0)
+  walk = ds.takes["walk-00"]
+  assert walk["obj_class"] == -1
+  np.testing.assert_array_equal(walk["obj_pose"], 0.0)
+  np.testing.assert_array_equal(walk["action_one_hot"], 0.0)
+  # The detector noise moved the box estimate, but only by centimetres.
+  err = np.linalg.norm(push["obj_pose"][:, :3] - push["obj_pose_gt"][:, :3],
+                       axis=1)
+  assert 0.0 < err.max() < 0.2
+
+
+def test_load_dataset_manifest_files(tiny_dataset):
+  from egokin.observe import camera, video
+  ds, manifest = dataset.load_dataset(tiny_dataset)
+  assert list(manifest.takes) == list(ds.takes)
+  assert manifest.flow_config().width == SIZE
+  for name, files in manifest.takes.items():
+    t = ds.takes[name]["qpos"].shape[0]
+    assert files.frames == t
+    assert files.split == ("test" if name in ds.test else "train")
+    assert video.read_video(files.video).shape == (t, SIZE, SIZE, 3)
+    assert dataset.take_flow(files).shape == (t, SIZE, SIZE, 2)
+    traj = camera.read_trajectory(files.camera)
+    np.testing.assert_allclose(traj.pose, ds.takes[name]["cam_pose"],
+                               atol=1e-6)
+
+
+def test_authors_pickle_loads_alike(tiny_dataset):
+  raw = dataset.read_manifest_json(tiny_dataset)
+  ds, manifest = dataset.load_dataset(
+      os.path.join(tiny_dataset, raw["dataset"]),
+      meta=os.path.join(tiny_dataset, raw["meta"]))
+  assert ds.train == ("walk-00", "push-01")
+  assert manifest.takes["crouch-02"].split == "test"
+  assert manifest.takes["crouch-02"].flow is None
+
+
+def test_load_dataset_errors(tmp_path):
+  with pytest.raises(FileNotFoundError, match="nowhere"):
+    dataset.load_dataset(tmp_path / "nowhere")
+  with pytest.raises(FileNotFoundError, match="manifest.json"):
+    dataset.load_dataset(tmp_path)
+
+
+def test_relative_pose():
+  s = np.sqrt(0.5)
+  frame = np.array([[1.0, 2.0, 0.0, s, 0.0, 0.0, s]])  # yaw +90 deg
+  pose = np.array([[1.0, 3.0, 1.0, s, 0.0, 0.0, s]])
+  rel = dataset.relative_pose(frame, pose)
+  np.testing.assert_allclose(rel, [[1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]],
+                             atol=1e-6)
+  assert np.all(dataset.relative_pose(frame, np.zeros((1, 7))) == 0.0)
+
+
+def test_config_checks():
+  with pytest.raises(ValueError, match="camera error preset"):
+    dataset.DatasetConfig(camera_noise="gps")
+  with pytest.raises(ValueError, match="object noise"):
+    dataset.DatasetConfig(object_noise="lidar")
+  with pytest.raises(ValueError, match="size"):
+    dataset.DatasetConfig(size=0)

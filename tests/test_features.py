@@ -1,0 +1,188 @@
+"""The flow-feature CNN: shapes, a loss that falls, checkpoint / resume,
+`egokin features` on a rendered video, clear errors, dataset features.
+Uses the tiny dataset of test_dataset.py (skipped without GL)."""
+
+import argparse
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from egokin.features import extract
+from egokin.features import model as model_lib
+from egokin.features import train as train_lib
+from test_dataset import tiny_dataset  # noqa: F401  (session fixture)
+
+TINY = train_lib.FeatureConfig(widths=(4, 8), embed_dim=512, batch_size=8,
+                               steps=4, log_every=2, checkpoint_every=2,
+                               warmup_steps=1, infer_batch=16)
+
+
+def test_forward_shapes():
+  net = model_lib.make_model((4, 8, 8), 512)
+  for stack in (1, 2):
+    x = jnp.zeros((5, 32, 32, 2 * stack))
+    params = net.init(jax.random.PRNGKey(0), x)["params"]
+    vel, phi = net.apply({"params": params}, x)
+    assert vel.shape == (5, 6) and phi.shape == (5, 512)
+    assert np.all(np.isfinite(np.asarray(phi)))
+
+
+def test_flow_window():
+  np.testing.assert_array_equal(train_lib.flow_window(4, 1)[:, 0],
+                                [1, 2, 3, 3])
+  np.testing.assert_array_equal(train_lib.flow_window(4, 2),
+                                [[0, 1], [1, 2], [2, 3], [3, 3]])
+
+
+def test_loss_falls_on_a_tiny_batch():
+  net = model_lib.make_model((4, 8), 32)
+  x = jax.random.normal(jax.random.PRNGKey(1), (8, 16, 16, 2))
+  y = jax.random.normal(jax.random.PRNGKey(2), (8, 6))
+  params = net.init(jax.random.PRNGKey(0), x)["params"]
+  opt = optax.adam(3e-3)
+  opt_state = opt.init(params)
+
+  @jax.jit
+  def step(params, opt_state):
+    loss, g = jax.value_and_grad(train_lib.compute_loss)(params, net, x, y)
+    u, opt_state = opt.update(g, opt_state)
+    return optax.apply_updates(params, u), opt_state, loss
+
+  losses = []
+  for _ in range(40):
+    params, opt_state, loss = step(params, opt_state)
+    losses.append(float(loss))
+  assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_baselines_and_rmse():
+  data = train_lib.FlowData(
+      flows=np.zeros((4, 2, 2, 2), np.float16), windows=np.zeros((4, 1)),
+      targets=np.array([[1.0] * 6, [2.0] * 6, [5.0] * 6, [7.0] * 6]),
+      take=np.array([0, 0, 1, 1]), frame=np.array([0, 1, 0, 1]),
+      names=("a", "b"))
+  b = train_lib.baseline_predictions(data, np.full(6, 3.0))
+  np.testing.assert_array_equal(b["constant_velocity"][:, 0], [1, 1, 5, 5])
+  r = train_lib.compute_rmse(b["constant_velocity"], data.targets,
+                             np.full(6, 2.0))
+  assert r["linear"] == pytest.approx(np.sqrt((1 + 4) / 4))
+  assert r["standardized"] == pytest.approx(np.sqrt((1 + 4) / 4) / 2)
+
+
+def test_config_json_and_overrides(tmp_path):
+  cfg = train_lib.apply_overrides(
+      TINY, ["widths=8,16,32", "learning_rate=2e-3", "flow_width=none"])
+  assert cfg.widths == (8, 16, 32) and cfg.learning_rate == 2e-3
+  train_lib.save_config(str(tmp_path / "c.json"), cfg)
+  assert train_lib.load_config(str(tmp_path / "c.json")) == cfg
+  with pytest.raises(ValueError, match="unknown field"):
+    train_lib.apply_overrides(TINY, ["lr=1"])
+  with pytest.raises(ValueError, match="expected a value of type int"):
+    train_lib.apply_overrides(TINY, ["steps=many"])
+
+
+@pytest.fixture(scope="module")
+def trained_run(tiny_dataset, tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("features") / "run")
+  ev = train_lib.train(TINY, tiny_dataset, out, progress=False)
+  return out, ev
+
+
+def test_train_writes_checkpoints_and_eval(trained_run):
+  out, ev = trained_run
+  assert ev["step"] == 4
+  assert train_lib.latest_step(out) == 4
+  assert os.path.isfile(os.path.join(out, "config.json"))
+  assert os.path.isfile(os.path.join(out, "eval.json"))
+  assert os.listdir(os.path.join(out, "tb"))
+  for k in ("cnn", "constant_velocity", "zero_velocity", "mean_velocity"):
+    assert np.isfinite(ev[k]["standardized"])
+  assert ev["takes"] == ["crouch-02"]
+  saved = train_lib.load_config(os.path.join(out, "config.json"))
+  assert saved.flow_width == 32 and saved.flow_method == "dis"
+
+
+def test_resume_continues_from_saved_step(trained_run, tiny_dataset,
+                                          tmp_path):
+  full, _ = trained_run
+  half = str(tmp_path / "half")
+  train_lib.train(dataclasses.replace(TINY, steps=2), tiny_dataset, half,
+                  progress=False)
+  assert train_lib.latest_step(half) == 2
+  with pytest.raises(ValueError, match="--resume"):
+    train_lib.train(TINY, tiny_dataset, half, progress=False)
+  ev = train_lib.train(TINY, tiny_dataset, half, resume=half, progress=False)
+  assert ev["step"] == 4
+  a = train_lib.restore_checkpoint(full)
+  b = train_lib.restore_checkpoint(half)
+  assert int(a["step"]) == int(b["step"]) == 4
+  jax.tree.map(np.testing.assert_array_equal, a["params"], b["params"])
+
+
+def _features_parser():
+  from egokin.commands import features as cmd
+  parser = argparse.ArgumentParser()
+  sub = parser.add_subparsers(dest="command")
+  cmd.register(sub)
+  return parser
+
+
+def test_features_cli_on_rendered_video(trained_run, tiny_dataset, tmp_path):
+  from egokin import dataset
+  from egokin.observe import video
+  run, _ = trained_run
+  _, manifest = dataset.load_dataset(tiny_dataset)
+  files = manifest.takes["crouch-02"]
+  out = tmp_path / "take.npz"
+  args = _features_parser().parse_args(
+      ["features", files.video, "--camera", files.camera, "--checkpoint", run,
+       "--out", str(out)])
+  assert args.func(args) == 0
+  with np.load(out) as z:
+    n = video.read_video(files.video, fps=30).shape[0]
+    assert z["features"].shape == (n, 512)
+    assert z["head_vels_pred"].shape == (n, 6)
+    assert z["camera_pose"].shape == (n, 7)
+  enc = extract.load_encoder(run)
+  phi, _ = extract.encode_flow(enc, dataset.take_flow(files))
+  with np.load(out) as z:  # same flow settings as the dataset's
+    np.testing.assert_allclose(z["features"], phi, atol=1e-3)
+
+
+def test_features_errors(trained_run, tmp_path):
+  run, _ = trained_run
+  parser = _features_parser()
+  missing = str(tmp_path / "missing.mp4")
+  args = parser.parse_args(["features", missing, "--checkpoint", run,
+                            "--out", str(tmp_path / "a.npz")])
+  with pytest.raises(FileNotFoundError, match="missing.mp4"):
+    args.func(args)
+  text = tmp_path / "notes.mp4"
+  text.write_text("not a video\n")
+  args = parser.parse_args(["features", str(text), "--checkpoint", run,
+                            "--out", str(tmp_path / "a.npz")])
+  with pytest.raises(ValueError, match="notes.mp4.*cannot be read"):
+    args.func(args)
+  with pytest.raises(FileNotFoundError, match="nockpt"):
+    extract.load_encoder(str(tmp_path / "nockpt"))
+  os.makedirs(tmp_path / "empty")
+  with pytest.raises(FileNotFoundError, match="config.json"):
+    extract.load_encoder(str(tmp_path / "empty"))
+
+
+def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
+  from egokin import dataset
+  run, _ = trained_run
+  exported = train_lib.export_checkpoint(run, str(tmp_path / "export"))
+  enc = extract.load_encoder(exported)
+  assert enc.step == 4
+  path = extract.write_dataset_features(tiny_dataset, enc, progress=False)
+  ds, manifest = dataset.load_dataset(tiny_dataset)
+  assert manifest.features == path
+  for take in ds.takes.values():
+    assert take["of_features"].shape == (take["qpos"].shape[0], 512)
