@@ -58,6 +58,10 @@ def _to_host(metrics: dict) -> dict[str, float]:
 
 
 def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
+  # Fresh and restored states are both committed to one device: orbax
+  # restores committed arrays, and jit compiles committed and uncommitted
+  # inputs separately.
+  device = jax.local_devices()[0]
   fresh = make_train_state(jax.random.PRNGKey(cfg.seed), env, cfg)
   if not resume:
     if ckpt.latest_step() is not None:
@@ -65,7 +69,7 @@ def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
           f"{out_dir} already holds checkpoints (latest ckpt_"
           f"{ckpt.latest_step()}); pass resume=True to continue from them or "
           f"choose another out_dir")
-    return fresh
+    return jax.device_put(fresh, device)
   source = out_dir if resume is True else str(resume)
   restored = restore_latest(source, fresh, env)
   if restored is None:
@@ -76,7 +80,7 @@ def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
   if changed:
     warnings.warn(f"resuming with a config that differs from the saved one "
                   f"(saved, now): {changed}")
-  return ts
+  return jax.device_put(ts, device)
 
 
 def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
