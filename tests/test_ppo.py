@@ -1,4 +1,4 @@
-"""PPO pieces: GAE, losses, normaliser, sampler, networks, scan-vs-loop rollout."""
+"""PPO pieces: GAE, losses, normaliser, sampler, networks, rollout."""
 
 import math
 
@@ -281,8 +281,32 @@ def test_toy_env_contract():
     else:
       assert int(s.info["steps"]) == int(prev.info["steps"]) + 1
   assert ends and 0.0 in ends  # a zero action fails (termination)
+  # Start sampling follows the logits.
+  logits = jnp.full(env.num_starts, -1e9).at[5].set(0.0)
+  keys = jax.random.split(jax.random.PRNGKey(3), 8)
+  slots = jax.vmap(lambda k: env.reset(k, sample_logits=logits))(keys)
+  np.testing.assert_array_equal(slots.info["start_slot"], 5)
+  clip, frame = env.slot_start(jnp.int32(5))
+  np.testing.assert_array_equal(slots.data.clip, clip)
+  np.testing.assert_array_equal(slots.info["start_frame"], frame)
   restored = env.load_state(env.save_state(s))
   assert (jax.tree.structure(restored) == jax.tree.structure(s))
   a = jnp.full(env.action_size, 0.3)
   jax.tree.map(np.testing.assert_array_equal, step(restored, a).obs,
                step(s, a).obs)
+
+
+def test_make_train_vmapped_over_seeds_success_sampler():
+  """The PureJaxRL lever: a whole run (init + 2 iterations) as one jitted,
+  seed-vmapped function; also exercises the 'success' sampler mode."""
+  env = PointTracking()
+  cfg = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=2,
+                  num_epochs=2, policy_hidden_sizes=(8,),
+                  value_hidden_sizes=(8,), sampler_mode="success")
+  run = jax.jit(jax.vmap(ppo.make_train(env, cfg, 2)))
+  ts, metrics = run(jax.random.split(jax.random.PRNGKey(0), 2))
+  np.testing.assert_array_equal(ts.iteration, [2, 2])
+  assert metrics["loss/total"].shape == (2, 2)
+  assert np.all(np.isfinite(metrics["loss/total"]))
+  assert np.all(ts.sampler.count.sum(-1) > 0)  # episode outcomes recorded
+  assert np.all(metrics["sampler/coverage"] > 0)

@@ -1,4 +1,4 @@
-"""Host loop: learning on the toy env, exact resume, signal stop, config, seeds."""
+"""Host loop: learning, exact resume, signal stop, config, seeds."""
 
 import json
 import os

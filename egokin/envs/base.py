@@ -53,7 +53,8 @@ class State:
   reward: jnp.ndarray  # () reward of the step that produced this state
   done: jnp.ndarray  # () 1.0 if that step ended the episode
   metrics: dict[str, jnp.ndarray] = struct.field(default_factory=dict)
-  info: dict[str, Any] = struct.field(default_factory=dict)  # 'truncation', 'steps', ...
+  # 'truncation' () float, 'steps' () int32, optionally 'start_slot', 'rng'.
+  info: dict[str, Any] = struct.field(default_factory=dict)
 
 
 @runtime_checkable

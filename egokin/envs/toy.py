@@ -127,7 +127,8 @@ class PointTracking:
         self.w_track + self.w_effort)
     steps = state.info["steps"] + 1
     failed = dist2 > self.fail_distance ** 2
-    timeout = (frame >= self.clip_length - 1) | (steps >= self.max_episode_steps)
+    timeout = ((frame >= self.clip_length - 1)
+               | (steps >= self.max_episode_steps))
     done = (failed | timeout).astype(jnp.float32)
     truncation = (timeout & ~failed).astype(jnp.float32)
 
@@ -144,7 +145,7 @@ class PointTracking:
     info = dict(new.info, truncation=truncation)
     return new.replace(reward=reward, done=done, metrics=metrics, info=info)
 
-  # Compact checkpoints ---------------------------------------------------------
+  # Compact checkpoints -----------------------------------------------------
 
   def save_state(self, state: State) -> dict:
     """What `step` and the trainer read: data, obs and info."""

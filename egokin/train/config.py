@@ -1,10 +1,10 @@
 """`PPOConfig`: every setting of a UHC PPO run, frozen, saved as JSON.
 
-Defaults follow the published UHC settings (reference facts, UHC section): Adam with lr 5e-5
-(policy) / 3e-4 (value), gamma = lambda = 0.95, clip 0.2, 10 epochs, ~50k
-samples per iteration (2048 envs x 24 steps = 49,152), gradient-norm clip 40,
-fixed log-std -2.3, observation normalisation clipped at 5, adaptive start
-sampling with tau 0.15 mixed 50/50 with uniform.
+Defaults follow the published UHC settings (reference facts, UHC section):
+Adam with lr 5e-5 (policy) / 3e-4 (value), gamma = lambda = 0.95, clip 0.2,
+10 epochs, ~50k samples per iteration (2048 envs x 24 steps = 49,152),
+gradient-norm clip 40, fixed log-std -2.3, observation normalisation clipped
+at 5, adaptive start sampling with tau 0.15 mixed 50/50 with uniform.
 
 Command-line overrides: `cfg.replace_from_strings(["num_envs=64",
 "policy_hidden_sizes=1024,512"])` type-checks each value against the field.
