@@ -1,0 +1,322 @@
+"""The UHC imitation env: the MJX humanoid tracks clips of a motion library.
+
+One env, pure and functional (`reset(key) -> State`, `step(State, action) ->
+State`; vmap at the edge), following `egokin.envs.base`:
+
+- Episode start: a start slot (clip, frame window) drawn from `sample_logits`
+  (adaptive sampling) or uniformly; the humanoid starts in the clip's pose
+  and velocity at that frame, or, with probability `standing_start_prob` at a
+  clip's first frame, standing still (legs straight) at the clip's root
+  position and heading. Objects of the clip are placed (mocap poses; the push
+  box's free joint); absent objects are parked far away.
+- Action (75): 69 residuals added to the target's joint angles give the PD
+  targets; 6 numbers times `residual_force_scale`, clipped to
+  +-`residual_force_limit`, are the root force and torque in the heading
+  frame (the authors' implicit residual force control).
+- Observation (heading frame of the current root): see `observe`.
+- Reward: `egokin.envs.rewards`, each term logged as `reward/<name>`.
+- Termination: mean body-position error to the target > `fall_distance`
+  (a fall) or a diverged simulation (counted in `metrics['diverged']`);
+  truncation at the clip's last frame or `max_episode_steps`.
+
+Body positions and orientations of the simulated humanoid come from
+`kinematics.forward_kinematics(qpos)`, which is exact for the current qpos
+(mjData's xpos lag one substep behind qpos after `mj_step`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from egokin import kinematics, physics
+from egokin import rotations as rot
+from egokin.envs import rewards
+from egokin.envs.base import State
+from egokin.model import build_scene
+from egokin.model import objects as objs
+from egokin.model import smpl_constants as C
+from egokin.model.scene import PhysicsOptions, Scene
+from egokin.motion.library import MotionLibrary
+
+PARK_POSITION = (60.0, 60.0, 0.0)  # where absent objects wait
+SLOT_STRIDE = 30  # frames per start slot (1 s)
+
+
+@dataclasses.dataclass(frozen=True)
+class ImitationConfig:
+  """Settings of the imitation env (FACTS defaults)."""
+
+  objects: tuple[str, ...] = ("chair", "box", "obstacle", "platform")
+  physics: PhysicsOptions = PhysicsOptions()
+  reward: rewards.RewardConfig = rewards.RewardConfig()
+  fall_distance: float = 0.5
+  max_episode_steps: int = 300
+  standing_start_prob: float = 0.3
+  residual_force_scale: float = 100.0
+  residual_force_limit: float = 100.0
+  slot_stride: int = SLOT_STRIDE
+
+
+def _slots(lib: MotionLibrary, stride: int) -> tuple[np.ndarray, np.ndarray]:
+  """Start slots: (clip, first frame) every `stride` frames of each clip."""
+  clip, frame = [], []
+  for i, n in enumerate(np.asarray(lib.lengths)):
+    for f in range(0, max(int(n) - 1, 1), stride):
+      clip.append(i)
+      frame.append(f)
+  return np.asarray(clip, np.int32), np.asarray(frame, np.int32)
+
+
+def observe(qpos, qvel, ref_qpos, ref_body_pos, ref_body_quat) -> jnp.ndarray:
+  """Agent-centric observation (heading frame of the current root).
+
+  Current: root height, heading-free root orientation (6-D), joint angles
+  (69), root linear and angular velocity in the heading frame, joint
+  velocities (69). Target: root height, heading-free orientation, joint
+  angles, relative heading (sin, cos), root offset in the heading frame.
+  Differences (D_diff): wrapped joint angles (69), body positions relative to
+  the current root (current, target and their difference, 3 x 72), body
+  orientations relative to the current heading (6-D difference, 144).
+  """
+  root_q = qpos[3:7]
+  hq = rot.heading_quat(root_q)
+  to_local = lambda v: rot.quat_rotate_inv(hq, v)  # noqa: E731
+  pos, quat = kinematics.forward_kinematics(qpos)
+  cur = jnp.concatenate([
+      qpos[2:3], rot.quat_to_rot6d(rot.remove_heading(root_q)), qpos[7:],
+      to_local(qvel[:3]), to_local(rot.quat_rotate(root_q, qvel[3:6])),
+      qvel[6:]])
+  ref_root_q = ref_qpos[3:7]
+  dh = rot.get_heading(ref_root_q) - rot.get_heading(root_q)
+  tgt = jnp.concatenate([
+      ref_qpos[2:3], rot.quat_to_rot6d(rot.remove_heading(ref_root_q)),
+      ref_qpos[7:], jnp.stack([jnp.sin(dh), jnp.cos(dh)]),
+      to_local(ref_qpos[:3] - qpos[:3])])
+  rel_cur = to_local(pos - qpos[:3])
+  rel_ref = to_local(ref_body_pos - qpos[:3])
+  hq_inv = rot.quat_conj(hq)
+  q_cur = rot.quat_mul(hq_inv, quat)
+  q_ref = rot.quat_mul(hq_inv, ref_body_quat)
+  q_diff = rot.quat_to_rot6d(rot.quat_mul(q_ref, rot.quat_conj(q_cur)))
+  diff = jnp.concatenate([
+      rot.wrap_angle(ref_qpos[7:] - qpos[7:]), rel_cur.ravel(),
+      rel_ref.ravel(), (rel_ref - rel_cur).ravel(), q_diff.ravel()])
+  return jnp.concatenate([cur, tgt, diff])
+
+
+class ImitationEnv:
+  """The UHC env over a `MotionLibrary` (see the module docstring)."""
+
+  def __init__(self, library: MotionLibrary,
+               config: ImitationConfig = ImitationConfig(),
+               scene: Scene | None = None):
+    self.cfg = config
+    self.library = library
+    self.scene = scene or build_scene(config.objects, options=config.physics)
+    m = self.scene.model
+    self.mx = physics.put_model(m)
+    self._data0 = physics.make_mjx_data(self.mx)
+    ids = self.scene.ids
+    self._root_body = int(ids.pelvis)
+    self._body_mass = jnp.asarray(m.body_mass[ids.body], jnp.float32)
+    self._ee = np.asarray(C.END_EFFECTORS)
+    self._nq_h, self._nv_h = C.NQ, C.NV
+    # Objects: mocap slot per present object, class ids, box addresses.
+    self._mocap_of_class = np.full(4, -1, np.int32)
+    for name in self.scene.objects:
+      info = objs.OBJECTS[name]
+      self._mocap_of_class[info.class_id] = ids.object_mocap[name]
+    self._box_q, self._box_v = ids.box_qpos_adr, ids.box_qvel_adr
+    slot_clip, slot_frame = _slots(library, config.slot_stride)
+    self._slot_clip = jnp.asarray(slot_clip)
+    self._slot_frame = jnp.asarray(slot_frame)
+    self.num_starts = int(slot_clip.shape[0])
+    self.observation_size = int(self._observe_state(
+        jnp.asarray(kinematics.rest_qpos()), jnp.zeros(C.NV),
+        jnp.int32(0), jnp.int32(0)).shape[0])
+    self.action_size = C.NU + 6
+
+  # --- episode starts -------------------------------------------------------
+
+  def _sample_start(self, key, sample_logits):
+    k_slot, k_off, k_stand = jax.random.split(key, 3)
+    if sample_logits is None:
+      slot = jax.random.randint(k_slot, (), 0, self.num_starts)
+    else:
+      slot = jax.random.categorical(k_slot, sample_logits)
+    clip = self._slot_clip[slot]
+    last = jnp.maximum(self.library.lengths[clip] - 2, 0)
+    frame = jnp.minimum(self._slot_frame[slot] + jax.random.randint(
+        k_off, (), 0, self.cfg.slot_stride), last)
+    frame = jnp.where(self._slot_frame[slot] == 0,
+                      jnp.where(jax.random.uniform(k_off) < 0.5, 0, frame),
+                      frame)
+    standing = (frame == 0) & (jax.random.uniform(k_stand)
+                               < self.cfg.standing_start_prob)
+    return slot, clip, frame, standing
+
+  def _object_placement(self, clip, frame):
+    """mocap_pos / mocap_quat (nmocap, 3/4) and the box's qpos (7,)."""
+    nm = self.mx.nmocap
+    park = jnp.asarray(PARK_POSITION, jnp.float32)
+    pos = jnp.tile(park, (nm, 1)) + jnp.arange(nm)[:, None] * jnp.array(
+        [3.0, 0.0, 0.0])
+    quat = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (nm, 1))
+    if nm == 0:  # the humanoid alone
+      return pos, quat, jnp.zeros(7)
+    cls = self.library.obj_class[clip]
+    pose0 = self.library.obj_pose[clip, 0]
+    pose_t = self.library.obj_pose[clip, frame]
+    box_q = jnp.concatenate([pos[0] + jnp.array([0.0, 5.0, 0.12]),
+                             jnp.array([1.0, 0.0, 0.0, 0.0])])
+    slot = jnp.asarray(self._mocap_of_class)[jnp.maximum(cls, 0)]
+    present = (cls >= 0) & (slot >= 0)
+    is_box = cls == objs.OBJECTS["box"].class_id
+    # Static objects: their base pose. Push box: the table under the box's
+    # first-frame pose (on the floor, the box's yaw); the box at the frame.
+    base = jnp.where(is_box, jnp.concatenate(
+        [pose0[:2], jnp.zeros(1), rot.heading_quat(pose0[3:7])]), pose0)
+    idx = jnp.where(present, slot, nm)  # nm: out of range, dropped
+    pos = pos.at[idx].set(base[:3], mode="drop")
+    quat = quat.at[idx].set(base[3:], mode="drop")
+    box_q = jnp.where(present & is_box, pose_t, box_q)
+    return pos, quat, box_q
+
+  def _init_data(self, clip, frame, standing):
+    ref_q = self.library.qpos[clip, frame]
+    ref_v = self.library.qvel[clip, frame]
+    stand_q = jnp.concatenate([
+        ref_q[:2], jnp.array([C.STANDING_ROOT_HEIGHT]),
+        rot.heading_quat(ref_q[3:7]), jnp.zeros(C.NU)])
+    q_h = jnp.where(standing, stand_q, ref_q)
+    v_h = jnp.where(standing, jnp.zeros_like(ref_v), ref_v)
+    mpos, mquat, box_q = self._object_placement(clip, frame)
+    d = self._data0
+    qpos = d.qpos.at[:C.NQ].set(q_h)
+    qvel = d.qvel.at[:C.NV].set(v_h)
+    if self._box_q >= 0:
+      qpos = qpos.at[self._box_q:self._box_q + 7].set(box_q)
+    return d.replace(qpos=qpos, qvel=qvel, mocap_pos=mpos, mocap_quat=mquat,
+                     ctrl=q_h[7:], qacc_warmstart=jnp.zeros_like(d.qacc_warmstart),
+                     time=jnp.zeros_like(d.time))
+
+  def _observe_state(self, qpos_h, qvel_h, clip, frame):
+    nxt = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
+    return observe(qpos_h, qvel_h, self.library.qpos[clip, nxt],
+                   self.library.body_pos[clip, nxt],
+                   self.library.body_quat[clip, nxt])
+
+  def _new_episode(self, key, sample_logits):
+    slot, clip, frame, standing = self._sample_start(key, sample_logits)
+    data = self._init_data(clip, frame, standing)
+    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame)
+    info = {"clip": clip, "frame": frame, "start_slot": slot.astype(jnp.int32),
+            "steps": jnp.zeros((), jnp.int32)}
+    return data, obs, info
+
+  def _zero_metrics(self):
+    names = ["reward/" + n for n in self.cfg.reward.terms()]
+    names += ["body_pos_error", "fell", "diverged", "episode_end"]
+    return {n: jnp.zeros(()) for n in names}
+
+  def reset(self, key: jax.Array, sample_logits=None) -> State:
+    k_ep, k_next = jax.random.split(key)
+    data, obs, info = self._new_episode(k_ep, sample_logits)
+    info.update(truncation=jnp.zeros(()), rng=k_next)
+    return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics=self._zero_metrics(), info=info)
+
+  # --- stepping -------------------------------------------------------------
+
+  def _ctrl_and_wrench(self, action, clip, frame):
+    nxt = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
+    target = self.library.qpos[clip, nxt, 7:]
+    ctrl = target + action[:C.NU]
+    lim = self.cfg.residual_force_limit
+    wrench = jnp.clip(action[C.NU:] * self.cfg.residual_force_scale, -lim, lim)
+    return ctrl, wrench
+
+  def step(self, state: State, action: jnp.ndarray, sample_logits=None) -> State:
+    info = state.info
+    clip, frame = info["clip"], info["frame"]
+    ctrl, wrench = self._ctrl_and_wrench(action, clip, frame)
+    data = physics.mjx_policy_step(
+        self.mx, state.data, ctrl, wrench, root_body=self._root_body,
+        n_substeps=self.cfg.physics.n_substeps)
+    frame1 = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
+    qpos, qvel = data.qpos[:C.NQ], data.qvel[:C.NV]
+    diverged = physics.diverged(data.qpos, data.qvel)
+    # Sanitised copies so that no NaN reaches the reward or the observation.
+    qpos = jnp.where(diverged, self.library.qpos[clip, frame1], qpos)
+    qvel = jnp.where(diverged, 0.0, qvel)
+    r, terms, err = self._reward(qpos, qvel, action, clip, frame1)
+    steps = info["steps"] + 1
+    fell = (err > self.cfg.fall_distance) | diverged
+    truncated = ((frame1 >= self.library.lengths[clip] - 1)
+                 | (steps >= self.cfg.max_episode_steps)) & ~fell
+    done = fell | truncated
+    obs = self._observe_state(qpos, qvel, clip, frame1)
+    k_ep, k_next = jax.random.split(info["rng"])
+    new_data, new_obs, new_info = self._new_episode(k_ep, sample_logits)
+    cont_info = {"clip": clip, "frame": frame1, "start_slot": info["start_slot"],
+                 "steps": steps}
+    pick = lambda a, b: jnp.where(done, a, b)  # noqa: E731
+    data = jax.tree.map(pick, new_data, data)
+    obs = pick(new_obs, obs)
+    info_out = jax.tree.map(pick, new_info, cont_info)
+    info_out.update(truncation=truncated.astype(jnp.float32), rng=k_next)
+    metrics = {"reward/" + n: t for n, t in terms.items()}
+    metrics.update(body_pos_error=err, fell=fell.astype(jnp.float32),
+                   diverged=diverged.astype(jnp.float32),
+                   episode_end=done.astype(jnp.float32))
+    return State(data=data, obs=obs, reward=r, done=done.astype(jnp.float32),
+                 metrics=metrics, info=info_out)
+
+  def _reward(self, qpos, qvel, action, clip, frame):
+    lib = self.library
+    ref_q, ref_v = lib.qpos[clip, frame], lib.qvel[clip, frame]
+    ref_pos, ref_quat = lib.body_pos[clip, frame], lib.body_quat[clip, frame]
+    pos, _ = kinematics.forward_kinematics(qpos)
+    sim_local = kinematics.local_rotations(qpos)
+    ref_local = kinematics.local_rotations(ref_q)
+    # The root's term compares heading-free orientations, as the authors do.
+    sim_local = sim_local.at[0].set(rot.remove_heading(qpos[3:7]))
+    ref_local = ref_local.at[0].set(rot.remove_heading(ref_q[3:7]))
+    dist = {
+        "joint_rotation": rewards.joint_rotation_distance(sim_local, ref_local),
+        "angular_velocity": rewards.squared_distance(qvel[3:], ref_v[3:]),
+        "end_effectors": rewards.squared_distance(pos[self._ee],
+                                                  ref_pos[self._ee]),
+        "center_of_mass": rewards.squared_distance(
+            rewards.center_of_mass(pos, self._body_mass),
+            rewards.center_of_mass(ref_pos, self._body_mass)),
+        "residual_force": jnp.sum(jnp.square(action[C.NU:])),
+    }
+    r, terms = rewards.compute_reward(dist, self.cfg.reward)
+    err = jnp.mean(jnp.linalg.norm(pos - ref_pos, axis=-1))
+    return r, terms, err
+
+  # --- compact checkpoints ------------------------------------------------
+
+  def save_state(self, state: State):
+    d = state.data
+    return {"qpos": d.qpos, "qvel": d.qvel, "qacc_warmstart": d.qacc_warmstart,
+            "ctrl": d.ctrl, "time": d.time, "mocap_pos": d.mocap_pos,
+            "mocap_quat": d.mocap_quat, "obs": state.obs,
+            "reward": state.reward, "done": state.done,
+            "metrics": state.metrics, "info": state.info}
+
+  def load_state(self, saved) -> State:
+    d = self._data0.replace(
+        qpos=saved["qpos"], qvel=saved["qvel"],
+        qacc_warmstart=saved["qacc_warmstart"], ctrl=saved["ctrl"],
+        time=saved["time"], mocap_pos=saved["mocap_pos"],
+        mocap_quat=saved["mocap_quat"])
+    return State(data=d, obs=saved["obs"], reward=saved["reward"],
+                 done=saved["done"], metrics=saved["metrics"],
+                 info=saved["info"])
