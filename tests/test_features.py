@@ -23,11 +23,11 @@ TINY = train_lib.FeatureConfig(widths=(4, 8), embed_dim=512, batch_size=8,
 
 
 def test_forward_shapes():
-  net = model_lib.make_model((4, 8, 8), 512)
+  net = model_lib.make_model((4, 8), 512)
   for stack in (1, 2):
     x = jnp.zeros((5, 32, 32, 2 * stack))
-    params = net.init(jax.random.PRNGKey(0), x)["params"]
-    vel, phi = net.apply({"params": params}, x)
+    params = jax.jit(net.init)(jax.random.PRNGKey(0), x)["params"]
+    vel, phi = jax.jit(net.apply)({"params": params}, x)
     assert vel.shape == (5, 6) and phi.shape == (5, 512)
     assert np.all(np.isfinite(np.asarray(phi)))
 
@@ -43,7 +43,7 @@ def test_loss_falls_on_a_tiny_batch():
   net = model_lib.make_model((4, 8), 32)
   x = jax.random.normal(jax.random.PRNGKey(1), (8, 16, 16, 2))
   y = jax.random.normal(jax.random.PRNGKey(2), (8, 6))
-  params = net.init(jax.random.PRNGKey(0), x)["params"]
+  params = jax.jit(net.init)(jax.random.PRNGKey(0), x)["params"]
   opt = optax.adam(3e-3)
   opt_state = opt.init(params)
 

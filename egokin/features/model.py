@@ -2,8 +2,8 @@
 
 Kin_poly's image feature phi_t is the penultimate embedding of a CNN trained
 to regress the head velocity from optical flow (ResNet-18 on PWC-Net flow in
-the paper). `FlowNet` is a small ResNet of the same shape: a strided 3x3
-stem, one residual basic block per stage (each halving the resolution),
+the paper). `FlowNet` is a small ResNet of the same shape: a strided stem
+(3x3, or a "patchify" k x k conv of stride k), one residual basic block per stage (each halving the resolution),
 global average pooling, a dense layer to the D-dim embedding (ReLU) and a
 linear head to the 6 standardized head-velocity numbers. GroupNorm instead
 of BatchNorm keeps the model a pure function of (params, input), with no
@@ -56,18 +56,22 @@ class FlowNet(nn.Module):
 
   Attributes:
     widths: channels of the stem (first entry) and of each residual stage
-      (the rest); every stage halves the resolution, the stem too.
+      (the rest); every stage halves the resolution.
     embed_dim: D, the size of phi_t.
     out_dim: regressed outputs (6: head linear + angular velocity,
       standardized).
+    stem_stride: the stem's stride: 2 (3x3 conv) or more (a k x k conv of
+      stride k, "patchify", much cheaper on CPU).
   """
 
   widths: Sequence[int] = (16, 32, 64, 128)
   embed_dim: int = 512
   out_dim: int = 6
+  stem_stride: int = 2
 
   def setup(self):
-    self.stem = nn.Conv(self.widths[0], (3, 3), (2, 2), padding="SAME",
+    s, k = self.stem_stride, max(3, self.stem_stride)
+    self.stem = nn.Conv(self.widths[0], (k, k), (s, s), padding="SAME",
                         use_bias=False)
     self.stem_norm = nn.GroupNorm(num_groups=_groups(self.widths[0]))
     self.blocks = [BasicBlock(w) for w in self.widths[1:]]
@@ -86,10 +90,13 @@ class FlowNet(nn.Module):
     return self.head(phi), phi
 
 
-def make_model(widths: Sequence[int], embed_dim: int,
-               out_dim: int = 6) -> FlowNet:
+def make_model(widths: Sequence[int], embed_dim: int, out_dim: int = 6,
+               stem_stride: int = 2) -> FlowNet:
   if len(widths) < 1 or any(int(w) <= 0 for w in widths):
     raise ValueError(f"widths must be positive channel counts, got {widths}")
   if embed_dim <= 0:
     raise ValueError(f"embed_dim must be positive, got {embed_dim}")
-  return FlowNet(tuple(int(w) for w in widths), int(embed_dim), int(out_dim))
+  if stem_stride < 1:
+    raise ValueError(f"stem_stride must be >= 1, got {stem_stride}")
+  return FlowNet(tuple(int(w) for w in widths), int(embed_dim), int(out_dim),
+                 int(stem_stride))

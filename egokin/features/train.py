@@ -65,6 +65,7 @@ class FeatureConfig:
 
   widths: tuple[int, ...] = (16, 32, 64, 128)  # stem + residual stages
   embed_dim: int = 512  # D of phi_t (the authors' of_features are 512)
+  stem_stride: int = 2  # 2: 3x3 conv stem; k > 2: k x k patchify stem
   flow_stack: int = 1  # consecutive flows per input (1 or 2)
   learning_rate: float = 1e-3  # adamw peak, warmup + cosine decay
   warmup_steps: int = 100
@@ -83,7 +84,7 @@ class FeatureConfig:
 
   def __post_init__(self):
     object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
-    for f in ("embed_dim", "flow_stack", "batch_size", "steps", "log_every",
+    for f in ("embed_dim", "stem_stride", "flow_stack", "batch_size", "steps", "log_every",
               "checkpoint_every", "max_to_keep", "infer_batch"):
       if getattr(self, f) <= 0:
         raise ValueError(f"FeatureConfig.{f} must be positive, got "
@@ -312,7 +313,8 @@ def learning_rate(config: FeatureConfig, step: int) -> float:
 
 
 def make_model(config: FeatureConfig) -> model_lib.FlowNet:
-  return model_lib.make_model(config.widths, config.embed_dim, VEL_DIM)
+  return model_lib.make_model(config.widths, config.embed_dim, VEL_DIM,
+                              config.stem_stride)
 
 
 def init_state(config: FeatureConfig, model: model_lib.FlowNet,
