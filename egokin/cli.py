@@ -19,6 +19,8 @@ _COMMAND_MODULES = (
     "egokin.commands.metrics",
     "egokin.commands.data",
     "egokin.commands.synth",
+    "egokin.commands.train",
+    "egokin.commands.features",
 )
 
 
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
   try:
     return int(args.func(args) or 0)
-  except (ValueError, FileNotFoundError, KeyError) as e:
+  except (ValueError, FileNotFoundError, FileExistsError, KeyError) as e:
     # Bad input: one clear line, no traceback.
     print(f"egokin {args.command}: error: {e}", file=sys.stderr)
     return 2

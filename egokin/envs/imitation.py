@@ -305,18 +305,21 @@ class ImitationEnv:
 
   def save_state(self, state: State):
     d = state.data
-    return {"qpos": d.qpos, "qvel": d.qvel, "qacc_warmstart": d.qacc_warmstart,
-            "ctrl": d.ctrl, "time": d.time, "mocap_pos": d.mocap_pos,
-            "mocap_quat": d.mocap_quat, "obs": state.obs,
-            "reward": state.reward, "done": state.done,
-            "metrics": state.metrics, "info": state.info}
+    saved = {"qpos": d.qpos, "qvel": d.qvel,
+             "qacc_warmstart": d.qacc_warmstart, "ctrl": d.ctrl,
+             "time": d.time, "obs": state.obs, "reward": state.reward,
+             "done": state.done, "metrics": state.metrics, "info": state.info}
+    if self.mx.nmocap:  # orbax refuses zero-size arrays
+      saved.update(mocap_pos=d.mocap_pos, mocap_quat=d.mocap_quat)
+    return saved
 
   def load_state(self, saved) -> State:
     d = self._data0.replace(
         qpos=saved["qpos"], qvel=saved["qvel"],
         qacc_warmstart=saved["qacc_warmstart"], ctrl=saved["ctrl"],
-        time=saved["time"], mocap_pos=saved["mocap_pos"],
-        mocap_quat=saved["mocap_quat"])
+        time=saved["time"],
+        mocap_pos=saved.get("mocap_pos", self._data0.mocap_pos),
+        mocap_quat=saved.get("mocap_quat", self._data0.mocap_quat))
     return State(data=d, obs=saved["obs"], reward=saved["reward"],
                  done=saved["done"], metrics=saved["metrics"],
                  info=saved["info"])

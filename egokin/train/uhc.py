@@ -1,0 +1,116 @@
+"""A UHC training run: motion source + env settings + PPO settings, from JSON.
+
+A run config is one JSON object with three sections, saved next to the
+checkpoints as `run.json`:
+
+    {"motions": {"path": "lib.npz"}             # or {"synth": {...}}
+     "env": {"objects": ["chair"], "fall_distance": 0.5, ...},
+     "ppo": {"num_envs": 2048, ...}}
+
+`motions.synth` takes the arguments of `egokin.motion.synthesize_library`
+(n, seed, kinds, min_seconds, max_seconds). `env` takes the scalar fields of
+`ImitationConfig` and `objects`; `ppo` the fields of `PPOConfig`. Overrides
+`section.key=value` (e.g. `ppo.num_envs=16`, `env.fall_distance=0.4`) are
+type-checked; unknown keys are refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+from egokin.envs.imitation import ImitationConfig, ImitationEnv
+from egokin.io import atomic_write_json
+from egokin.motion import library as library_lib
+from egokin.motion import synthesize_library
+from egokin.train.config import PPOConfig
+
+_ENV_SCALARS = {f.name: f.type for f in dataclasses.fields(ImitationConfig)
+                if f.name not in ("physics", "reward", "objects")}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+  motions: dict
+  env: dict
+  ppo: PPOConfig
+
+  def to_dict(self) -> dict:
+    return {"motions": self.motions, "env": self.env, "ppo": self.ppo.to_dict()}
+
+
+def load_run_config(path: str | None, overrides=()) -> RunConfig:
+  """Reads a run config (or the defaults) and applies `section.key=value`."""
+  raw = {}
+  if path:
+    try:
+      with open(path) as f:
+        raw = json.load(f)
+    except FileNotFoundError:
+      raise FileNotFoundError(f"{path}: run config not found") from None
+    except json.JSONDecodeError as e:
+      raise ValueError(f"{path}: not valid JSON ({e})") from None
+  unknown = sorted(set(raw) - {"motions", "env", "ppo"})
+  if unknown:
+    raise ValueError(f"{path}: unknown sections {unknown}; expected motions, "
+                     "env, ppo")
+  motions = dict(raw.get("motions", {"synth": {"n": 10, "seed": 0}}))
+  env = dict(raw.get("env", {}))
+  ppo = PPOConfig.from_dict(raw.get("ppo", {}))
+  ppo_sets = []
+  for item in overrides:
+    key, sep, value = item.partition("=")
+    section, _, name = key.partition(".")
+    if not sep or not name:
+      raise ValueError(f"--set {item!r}: expected section.key=value, e.g. "
+                       "ppo.num_envs=16")
+    if section == "ppo":
+      ppo_sets.append(f"{name}={value}")
+    elif section == "env":
+      env[name] = json.loads(value) if name == "objects" else value
+    elif section == "motions":
+      motions.setdefault("synth", {})[name] = json.loads(value)
+    else:
+      raise ValueError(f"--set {item!r}: unknown section {section!r}")
+  ppo = ppo.replace_from_strings(ppo_sets)
+  for name, value in env.items():
+    if name != "objects" and name not in _ENV_SCALARS:
+      raise ValueError(f"env.{name}: unknown env setting; expected one of "
+                       f"{sorted(_ENV_SCALARS) + ['objects']}")
+  return RunConfig(motions=motions, env=env, ppo=ppo)
+
+
+def make_env_config(env: dict) -> ImitationConfig:
+  kwargs = {}
+  for name, value in env.items():
+    if name == "objects":
+      kwargs[name] = tuple(value)
+    else:
+      tp = int if "int" in str(_ENV_SCALARS[name]) else float
+      kwargs[name] = tp(value)
+  return ImitationConfig(**kwargs)
+
+
+def load_motions(spec: dict):
+  if "path" in spec:
+    return library_lib.load(spec["path"])
+  if "synth" in spec:
+    s = dict(spec["synth"])
+    if "kinds" in s:
+      s["kinds"] = tuple(s["kinds"])
+    return synthesize_library(**s)
+  raise ValueError("motions: expected {'path': LIB.npz} or {'synth': {...}}")
+
+
+def run(cfg: RunConfig, out_dir: str, resume=None, split: str = "train"):
+  """Builds the env on the train split and trains; see `egokin.train.loop`."""
+  from egokin.train.loop import train
+  lib = load_motions(cfg.motions)
+  idx = lib.indices(split)
+  if idx.size == 0:  # tiny libraries may have no test clip; train on all
+    idx = list(range(lib.num_clips))
+  env = ImitationEnv(lib.subset(idx), make_env_config(cfg.env))
+  os.makedirs(out_dir, exist_ok=True)
+  atomic_write_json(os.path.join(out_dir, "run.json"), cfg.to_dict())
+  return train(env, cfg.ppo, out_dir, resume=resume)
