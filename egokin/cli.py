@@ -1,16 +1,17 @@
 """The `egokin` console command.
 
 Each subcommand lives in its own module under `egokin.commands` and exposes
-`register(subparsers)`, which adds its parser and sets `func` on it. Modules
-are imported lazily so that `egokin --help` stays fast and a broken optional
-dependency only breaks the subcommand that needs it.
+`register(subparsers)`, which adds its parser and sets `func` on it; the
+modules import their heavy dependencies inside the command functions, so
+`egokin --help` stays fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+
+from egokin.commands import call_hooks
 
 # Subcommand modules, in the order `egokin --help` lists them.
 _COMMAND_MODULES = (
@@ -31,14 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
   )
   subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
   subparsers.required = True
-  for name in _COMMAND_MODULES:
-    try:
-      module = importlib.import_module(name)
-    except ModuleNotFoundError as e:
-      if e.name == name:  # not written yet
-        continue
-      raise
-    module.register(subparsers)
+  call_hooks([(m, "register") for m in _COMMAND_MODULES], subparsers)
   return parser
 
 

@@ -16,11 +16,12 @@ the `synth` subparsers object (`egokin.commands.video.add_video_parser` adds
 from __future__ import annotations
 
 import argparse
-import importlib
+from egokin.commands import call_hooks
 from pathlib import Path
 
 # Optional (module, function) pairs adding `synth` subcommands: fn(sub).
-SUBCOMMAND_HOOKS = (("egokin.commands.video", "add_video_parser"),)
+SUBCOMMAND_HOOKS = (("egokin.commands.video", "add_video_parser"),
+                    ("egokin.commands.dataset", "add_dataset_parser"))
 
 
 def _parse_kinds(text: str) -> tuple[str, ...]:
@@ -104,12 +105,5 @@ def register(subparsers) -> argparse._SubParsersAction:
   m.add_argument("--max-seconds", type=float, default=12.0)
   m.add_argument("--test-fraction", type=float, default=0.2)
   m.set_defaults(func=_motions)
-  for name, fn in SUBCOMMAND_HOOKS:
-    try:
-      module = importlib.import_module(name)
-    except ModuleNotFoundError as e:
-      if e.name == name:  # not written yet
-        continue
-      raise
-    getattr(module, fn)(sub)
+  call_hooks(SUBCOMMAND_HOOKS, sub)
   return sub

@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+from egokin.commands import call_hooks
 
 # (module, function) pairs adding `train` subcommands: fn(train_subparsers).
 TRAIN_HOOKS = (
@@ -26,12 +26,5 @@ def register(subparsers) -> argparse._SubParsersAction:
   p = subparsers.add_parser("train", help="train a stage (features, ...)")
   sub = p.add_subparsers(dest="train_command", metavar="STAGE")
   sub.required = True
-  for name, fn in TRAIN_HOOKS:
-    try:
-      module = importlib.import_module(name)
-    except ModuleNotFoundError as e:
-      if e.name == name:  # not written yet
-        continue
-      raise
-    getattr(module, fn)(sub)
+  call_hooks(TRAIN_HOOKS, sub)
   return sub
