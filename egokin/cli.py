@@ -22,6 +22,7 @@ _COMMAND_MODULES = (
     "egokin.commands.synth",
     "egokin.commands.train",
     "egokin.commands.features",
+    "egokin.commands.eval",
 )
 
 

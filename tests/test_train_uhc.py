@@ -13,11 +13,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "experiments" / "uhc_cpu_smoke.json")
 
 
-@pytest.mark.timeout(900)
-def test_train_uhc_smoke(tmp_path):
-  out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("uhc") / "run"
   assert main(["train", "uhc", "--config", SMOKE, "--set",
                "ppo.total_iterations=1", "--out", str(out)]) == 0
+  return out
+
+
+@pytest.mark.timeout(900)
+def test_train_uhc_smoke(trained_run):
+  out = trained_run
   assert (out / "ckpt_1").is_dir()
   run = json.loads((out / "run.json").read_text())
   assert run["ppo"]["total_iterations"] == 1 and run["env"]["objects"] == []
@@ -46,3 +52,31 @@ def test_bad_overrides(sets, match):
 def test_missing_config_file(tmp_path):
   with pytest.raises(FileNotFoundError, match="run config not found"):
     uhc.load_run_config(str(tmp_path / "nope.json"))
+
+
+@pytest.mark.timeout(900)
+def test_eval_uhc_mujoco_backend(trained_run, tmp_path):
+  out = tmp_path / "eval.json"
+  assert main(["eval", "uhc", "--checkpoint", str(trained_run), "--split",
+               "train", "--backend", "mujoco", "--json", str(out)]) == 0
+  r = json.loads(out.read_text())
+  assert r["iteration"] == 1 and r["backend"] == "mujoco"
+  s = r["summary"]["all"]
+  assert s["clips"] == len(r["clips"]) >= 1
+  assert 0.0 <= s["success_rate"] <= 1.0
+  for clip in r["clips"]:
+    assert clip["mpjpe"] > 0 and np.isfinite(clip["mpjpe"])
+    assert clip["global_mpjpe"] >= 0.5 * clip["mpjpe"]
+  assert main(["eval", "uhc", "--checkpoint", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_eval_backends_agree_over_parity_horizon(trained_run):
+  from egokin.train import uhc_eval
+  policy = uhc_eval.load_policy(str(trained_run), split="train")
+  q_mjx, _, _ = uhc_eval._rollout_mjx(policy, 10)
+  q_c, _, _ = uhc_eval._rollout_mujoco(policy, 0, 10)
+  a, b = q_mjx[0], q_c
+  b[:, 3:7] *= np.sign(np.sum(a[:, 3:7] * b[:, 3:7], -1, keepdims=True))
+  assert np.abs(a - b).max() <= 5e-3

@@ -224,6 +224,17 @@ class ImitationEnv:
     names += ["body_pos_error", "fell", "diverged", "episode_end"]
     return {n: jnp.zeros(()) for n in names}
 
+  def reset_to(self, clip, frame, key: jax.Array | None = None) -> State:
+    """A state at (clip, frame) in the clip's pose, no standing start (eval)."""
+    clip, frame = jnp.asarray(clip, jnp.int32), jnp.asarray(frame, jnp.int32)
+    data = self._init_data(clip, frame, jnp.zeros((), bool))
+    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame)
+    info = {"clip": clip, "frame": frame, "start_slot": jnp.zeros((), jnp.int32),
+            "steps": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(()),
+            "rng": jax.random.PRNGKey(0) if key is None else key}
+    return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics=self._zero_metrics(), info=info)
+
   def reset(self, key: jax.Array, sample_logits=None) -> State:
     k_ep, k_next = jax.random.split(key)
     data, obs, info = self._new_episode(k_ep, sample_logits)

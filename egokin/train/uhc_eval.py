@@ -1,0 +1,180 @@
+"""Evaluation of a trained UHC on a split of its motion library.
+
+Each clip is played from its first frame with the mean action until its end
+or a fall (mean body-position error > the env's `fall_distance`). Reported
+per action class and overall: success rate (the whole clip without a fall),
+MPJPE (mm, pelvis-relative), global MPJPE (mm) and acceleration error
+(mm/frame^2) of the simulated body positions against the clip, on the frames
+played. The same policy runs on MJX (all clips batched) or on C MuJoCo (one
+clip at a time on the CPU); both read observations and PD targets from the
+same jitted functions of the env.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from egokin import kinematics, metrics, physics
+from egokin.envs.imitation import ImitationEnv
+from egokin.model import smpl_constants as C
+from egokin.motion.clip import ACTIONS
+from egokin.policies.networks import make_ppo_networks
+from egokin.train import checkpoint as ckpt_lib
+from egokin.train import uhc as uhc_run
+from egokin.train.ppo import make_policy_apply, make_train_state
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+  env: ImitationEnv
+  act: callable  # jitted (obs (B, O)) -> action (B, A), deterministic
+  iteration: int
+
+
+def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
+  """Restores the newest checkpoint of a `egokin train uhc` run directory."""
+  run_json = os.path.join(run_dir, "run.json")
+  if not os.path.isfile(run_json):
+    raise FileNotFoundError(f"{run_dir}: no run.json (not a `egokin train "
+                            "uhc` run directory)")
+  cfg = uhc_run.load_run_config(run_json)
+  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
+  idx = lib.indices(split)
+  if idx.size == 0:
+    raise ValueError(f"{run_dir}: the motion library has no '{split}' clips")
+  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
+                                max_episode_steps=lib.max_len + 1)
+  env = ImitationEnv(lib.subset(idx), env_cfg)
+  # The checkpoint's shapes are those of the training env (its start slots).
+  train_idx = lib.indices("train")
+  train_env = ImitationEnv(
+      lib.subset(train_idx if train_idx.size else np.arange(lib.num_clips)),
+      uhc_run.make_env_config(cfg.env), scene=env.scene)
+  ppo = cfg.ppo
+  template = make_train_state(jax.random.PRNGKey(0), train_env, ppo)
+  restored = ckpt_lib.restore_latest(run_dir, template, train_env)
+  if restored is None:
+    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
+  ts = restored[0]
+  networks = make_ppo_networks(env.observation_size, env.action_size, ppo)
+  apply = make_policy_apply(networks, ppo, deterministic=True)
+  params = (ts.params, ts.normaliser)
+  act = jax.jit(lambda obs: apply(params, obs, jax.random.PRNGKey(0))[0])
+  return Policy(env=env, act=act, iteration=int(ts.iteration))
+
+
+def _rollout_mjx(policy: Policy, n_steps: int):
+  env = policy.env
+  n = env.library.num_clips
+  state = jax.vmap(env.reset_to)(jnp.arange(n), jnp.zeros(n, jnp.int32))
+
+  def step(carry, _):
+    s, alive = carry
+    s2 = jax.vmap(env.step)(s, policy.act(s.obs))
+    fail = alive & (s2.metrics["fell"] > 0)
+    alive2 = alive & (s2.done == 0)
+    return (s2, alive2), (s2.data.qpos[:, :C.NQ], alive2, fail)
+
+  run = jax.jit(lambda s: jax.lax.scan(
+      step, (s, jnp.ones(n, bool)), None, length=n_steps)[1])
+  qpos, alive, fail = (np.asarray(x) for x in run(state))
+  return qpos.swapaxes(0, 1), alive.T, fail.T  # (N, T, ...)
+
+
+def _rollout_mujoco(policy: Policy, clip: int, n_steps: int):
+  env = policy.env
+  m = env.scene.model
+  d = mujoco.MjData(m)
+  s0 = jax.jit(env.reset_to)(clip, 0)
+  d.qpos[:] = np.asarray(s0.data.qpos)
+  d.qvel[:] = np.asarray(s0.data.qvel)
+  d.mocap_pos[:] = np.asarray(s0.data.mocap_pos)
+  d.mocap_quat[:] = np.asarray(s0.data.mocap_quat)
+  mujoco.mj_forward(m, d)
+  obs_fn, ctrl_fn = _host_fns(env)
+  qpos, alive, fail = [], [], []
+  ok = True
+  for t in range(n_steps):
+    obs = obs_fn(d.qpos[:C.NQ], d.qvel[:C.NV], clip, t)
+    ctrl, wrench = ctrl_fn(policy.act(obs[None])[0], clip, t)
+    physics.mujoco_policy_step(m, d, np.asarray(ctrl, np.float64),
+                               np.asarray(wrench, np.float64),
+                               root_body=int(env.scene.ids.pelvis),
+                               n_substeps=env.cfg.physics.n_substeps)
+    frame = min(t + 1, int(env.library.lengths[clip]) - 1)
+    err = float(np.mean(np.linalg.norm(
+        _fk(d.qpos[:C.NQ]) - np.asarray(env.library.body_pos[clip, frame]),
+        axis=-1)))
+    fell = ok and (err > env.cfg.fall_distance
+                   or not np.all(np.isfinite(d.qpos)))
+    ok = ok and not fell and frame < int(env.library.lengths[clip]) - 1
+    qpos.append(d.qpos[:C.NQ].copy())
+    alive.append(ok)
+    fail.append(fell)
+  return np.stack(qpos), np.array(alive), np.array(fail)
+
+
+_FK = jax.jit(lambda q: kinematics.forward_kinematics(q)[0])
+
+
+def _fk(qpos: np.ndarray) -> np.ndarray:
+  return np.asarray(_FK(jnp.asarray(qpos, jnp.float32)))
+
+
+def _host_fns(env: ImitationEnv):
+  obs = jax.jit(lambda q, v, c, f: env._observe_state(
+      jnp.asarray(q, jnp.float32), jnp.asarray(v, jnp.float32), c, f))
+  ctrl = jax.jit(env._ctrl_and_wrench)
+  return obs, ctrl
+
+
+def evaluate(policy: Policy, backend: str = "mjx") -> dict:
+  """Per-class and overall metrics (see the module docstring)."""
+  env, lib = policy.env, policy.env.library
+  lengths = np.asarray(lib.lengths)
+  n_steps = int(lengths.max()) - 1
+  if backend == "mjx":
+    qpos, alive, fail = _rollout_mjx(policy, n_steps)
+  elif backend == "mujoco":
+    runs = [_rollout_mujoco(policy, c, int(lengths[c]) - 1)
+            for c in range(lib.num_clips)]
+  else:
+    raise ValueError(f"backend must be 'mjx' or 'mujoco', got {backend!r}")
+  per_clip = []
+  for c in range(lib.num_clips):
+    if backend == "mjx":
+      q, a, f = qpos[c], alive[c], fail[c]
+    else:
+      q, a, f = runs[c]
+    n = int(lengths[c]) - 1
+    q, f = q[:n], f[:n]
+    played = int(np.argmax(f)) if f.any() else n  # frames before a fall
+    sim = kinematics.to_smpl_order(_fk(q[:max(played, 3)]))
+    ref = kinematics.to_smpl_order(np.asarray(lib.body_pos[c, 1:1 + sim.shape[0]]))
+    per_clip.append({
+        "clip": lib.names[c], "action": ACTIONS[int(lib.action_id[c])],
+        "success": not bool(f.any()), "frames": played,
+        "mpjpe": float(metrics.mpjpe(sim, ref)),
+        "global_mpjpe": float(metrics.global_mpjpe(sim, ref)),
+        "accel_error": float(metrics.accel_error(sim, ref))})
+  return {"backend": backend, "iteration": policy.iteration,
+          "summary": summarize(per_clip), "clips": per_clip}
+
+
+def summarize(per_clip: list[dict]) -> dict:
+  groups = {"all": per_clip}
+  for r in per_clip:
+    groups.setdefault(r["action"], []).append(r)
+  out = {}
+  for name, rows in groups.items():
+    out[name] = {"clips": len(rows),
+                 "success_rate": float(np.mean([r["success"] for r in rows]))}
+    for k in ("mpjpe", "global_mpjpe", "accel_error"):
+      out[name][k] = float(np.mean([r[k] for r in rows]))
+  return out
