@@ -262,12 +262,16 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
                       for k, v in params.items()})
 
 
-def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig) -> Callable:
+def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
+                axis_name: str | None = None) -> Callable:
   """update(params, opt_state, batch (N,), normaliser, key)
   -> (params, opt_state, metrics averaged over all SGD steps).
 
   num_epochs passes; each shuffles the N samples with its own key and takes
-  num_minibatches SGD steps (nested lax.scan).
+  num_minibatches SGD steps (nested lax.scan). With `axis_name` (data
+  parallel, `egokin.train.parallel`), each SGD step's gradients and loss
+  metrics are `pmean`ed over that axis before the optimiser update, and the
+  local (pre-mean) gradient norms are logged as `grad_norm_local/<net>`.
   """
   num_mb = cfg.num_minibatches
 
@@ -289,11 +293,16 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig) -> Callable:
     def sgd_step(carry, mb):
       params, opt_state = carry
       (_, metrics), grads = grad_fn(params, mb, normaliser)
+      local_norms = {}
+      if axis_name is not None:
+        local_norms = {f"grad_norm_local/{k}": optax.global_norm(g)
+                       for k, g in grads.items()}
+        grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
       updates, opt_state = optimizer.update(grads, opt_state, params)
       params = optax.apply_updates(params, updates)
       metrics = dict(metrics,
                      **{f"grad_norm/{k}": optax.global_norm(g)
-                        for k, g in grads.items()})
+                        for k, g in grads.items()}, **local_norms)
       return (params, opt_state), metrics
 
     def epoch(carry, k):
@@ -351,7 +360,8 @@ def _flatten(x):
   return x.reshape((-1,) + x.shape[2:])
 
 
-def make_train_step(env, cfg: PPOConfig) -> Callable:
+def make_train_step(env, cfg: PPOConfig,
+                    networks: PPONetworks | None = None) -> Callable:
   """train_step(TrainState) -> (TrainState, metrics): one jitted iteration.
 
   Rollout with the current normaliser and sampler -> normaliser update with
@@ -359,9 +369,12 @@ def make_train_step(env, cfg: PPOConfig) -> Callable:
   of minibatch SGD -> sampler update with the pre-update values (mode
   'value') or episode outcomes (mode 'success') -> a flat dict of () metrics.
   As in Brax, the behaviour log-probabilities are those of the rollout (old
-  normaliser), so the first epoch's ratio is not exactly 1.
+  normaliser), so the first epoch's ratio is not exactly 1. `networks`
+  (default: `make_ppo_networks(..., cfg)`) lets sweeps pass networks with a
+  traced log-std (`egokin.train.sweep`).
   """
-  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  if networks is None:
+    networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
   update = make_update(networks, make_optimizer(cfg), cfg)
   rollout = make_rollout(env, make_policy_apply(networks, cfg),
                          cfg.unroll_length)

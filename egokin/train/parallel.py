@@ -1,0 +1,304 @@
+"""Data-parallel PPO: one run's envs and batches sharded over local devices.
+
+A run with D devices and `cfg.num_envs` = N envs in total gives each device
+n = N / D envs. Every device rolls out its n envs, computes GAE on them and
+runs the same num_epochs x num_minibatches SGD steps on its own samples; at
+every SGD step the gradients (and the loss metrics) are `pmean`ed over the
+device axis "data" before the optimiser update, so params and optimiser
+state stay identical on all devices. Batch sizes:
+
+  samples per iteration  = N * unroll_length           (as single device)
+  per-device samples     = n * unroll_length
+  SGD steps per epoch    = cfg.num_minibatches          (as single device)
+  per-device minibatch   = n * unroll_length / num_minibatches
+  global minibatch       = per-device minibatch * D     = cfg.minibatch_size
+
+Each device shuffles its own samples with its own key (the iteration's key
+folded with the device index) and standardises advantages over its own
+minibatch; everything else that needs all data is merged across devices:
+the observation normaliser (psum of counts, sums and squared deviations, the
+same statistics as one update with all N envs' observations), the start
+sampler (all-gathered slots / scores) and the logged episode statistics.
+
+The TrainState of a data-parallel run is the `ppo.TrainState` of one device
+(n envs) STACKED over a leading device axis (D, ...): replicated leaves
+(params, opt_state, normaliser, sampler, key, iteration) hold D equal copies,
+env_state / episode_* the device's envs. One per-device function
+`make_local_train_step` is mapped two ways, which are the same computation:
+
+  make_sharded_train_step(env, cfg, mesh): `shard_map` over D real devices;
+  make_reference_train_step(env, cfg, D):  `jax.vmap(..., axis_name="data")`
+      over D virtual devices on one device (the unsharded reference).
+
+With D = 1 the run is the single-device run of `ppo.make_train_step` up to
+key handling (the rollout / shuffle keys are folded with the device index).
+Multi-host: call `init_distributed()` first; `jax.devices()` then lists every
+host's devices and the mesh spans them (docs/SCALING.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from egokin.policies.networks import make_ppo_networks
+from egokin.train import sampling
+from egokin.train.config import PPOConfig
+from egokin.train.normalize import RunningStats, normalize
+from egokin.train.ppo import (PPOBatch, TrainState, _flatten, _uses_sampler,
+                              compute_episode_stats, compute_gae,
+                              make_optimizer, make_policy_apply, make_rollout,
+                              make_train_state, make_update)
+
+AXIS = "data"
+_PER_ENV = ("env_state", "episode_return", "episode_length")
+
+try:  # jax >= 0.6 exports shard_map at the top level.
+  _shard_map = jax.shard_map
+except AttributeError:  # pragma: no cover - older jax
+  from jax.experimental.shard_map import shard_map as _shard_map
+
+
+# Multi-host -------------------------------------------------------------------
+
+
+def init_distributed() -> bool:
+  """Calls `jax.distributed.initialize()` when a multi-process launch is
+  detected (JAX_COORDINATOR_ADDRESS, or Slurm with several tasks); returns
+  whether it did. Without those variables it is a no-op (one process).
+
+  `initialize()` reads JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES /
+  JAX_PROCESS_ID, or under Slurm SLURM_STEP_NODELIST, SLURM_NTASKS,
+  SLURM_PROCID and SLURM_LOCALID itself. Call it before any other jax call.
+  """
+  env = os.environ
+  multi_slurm = int(env.get("SLURM_NTASKS", "1") or 1) > 1 and (
+      "SLURM_STEP_NODELIST" in env or "SLURM_JOB_NODELIST" in env)
+  if "JAX_COORDINATOR_ADDRESS" not in env and not multi_slurm:
+    return False
+  jax.distributed.initialize()
+  return True
+
+
+def make_mesh(devices=None) -> Mesh:
+  """A 1-D mesh with axis "data" over `devices` (default: all devices, of
+  every process after `init_distributed`)."""
+  devices = jax.devices() if devices is None else list(devices)
+  return Mesh(np.asarray(devices), (AXIS,))
+
+
+# Config and state -------------------------------------------------------------
+
+
+def local_config(cfg: PPOConfig, num_devices: int) -> PPOConfig:
+  """The per-device config: num_envs / D envs, the same num_minibatches (so
+  the per-device minibatch is cfg.minibatch_size / D)."""
+  if cfg.num_envs % num_devices:
+    raise ValueError(f"num_envs = {cfg.num_envs} is not divisible by the "
+                     f"{num_devices} devices")
+  n = cfg.num_envs // num_devices
+  if (n * cfg.unroll_length) % cfg.num_minibatches:
+    raise ValueError(
+        f"per-device batch {n} envs x {cfg.unroll_length} steps is not "
+        f"divisible by num_minibatches = {cfg.num_minibatches}")
+  return dataclasses.replace(cfg, num_envs=n)
+
+
+def make_parallel_train_state(key: jax.Array, env, cfg: PPOConfig,
+                              num_devices: int) -> TrainState:
+  """The run's TrainState stacked over devices: (D, ...) leaves.
+
+  Built from `ppo.make_train_state(key, env, cfg)` with all N envs, whose
+  envs are split into D consecutive chunks; other leaves are replicated.
+  Pure in `key`.
+  """
+  local_config(cfg, num_devices)  # validates the split
+  ts = make_train_state(key, env, cfg)
+  d = num_devices
+
+  def stack(name, x):
+    if name in _PER_ENV:
+      return x.reshape((d, x.shape[0] // d) + x.shape[1:])
+    return jnp.broadcast_to(x, (d,) + x.shape)
+
+  return ts.replace(**{f.name: jax.tree.map(
+      lambda x, n=f.name: stack(n, x), getattr(ts, f.name))
+      for f in dataclasses.fields(ts)})
+
+
+def shard_train_state(ts: TrainState, mesh: Mesh) -> TrainState:
+  """Places a stacked TrainState with its device axis over the mesh."""
+  return jax.device_put(ts, NamedSharding(mesh, P(AXIS)))
+
+
+def unstack(ts: TrainState) -> TrainState:
+  """The single-device view: replicated leaves from device 0, envs of all
+  devices concatenated (N, ...). Loadable by the single-device tools."""
+  def get(name, x):
+    return x.reshape((-1,) + x.shape[2:]) if name in _PER_ENV else x[0]
+  return ts.replace(**{f.name: jax.tree.map(
+      lambda x, n=f.name: get(n, x), getattr(ts, f.name))
+      for f in dataclasses.fields(ts)})
+
+
+# Cross-device statistics ------------------------------------------------------
+
+
+def update_normalizer_across(stats: RunningStats, batch: jnp.ndarray,
+                             axis_name: str) -> RunningStats:
+  """`update_normalizer` with `batch` (..., size) sharded over `axis_name`:
+  the merged statistics equal one update with every device's samples
+  (psum of counts and sums, then of squared deviations from the global
+  batch mean; Chan et al.'s merge with the running statistics)."""
+  x = batch.reshape(-1, stats.mean.shape[0]).astype(jnp.float32)
+  n_b = jax.lax.psum(jnp.asarray(x.shape[0], jnp.float32), axis_name)
+  mean_b = jax.lax.psum(jnp.sum(x, axis=0), axis_name) / n_b
+  m2_b = jax.lax.psum(jnp.sum((x - mean_b) ** 2, axis=0), axis_name)
+  n = stats.count + n_b
+  delta = mean_b - stats.mean
+  frac = n_b / jnp.maximum(n, 1.0)
+  return RunningStats(count=n, mean=stats.mean + delta * frac,
+                      m2=stats.m2 + m2_b + delta ** 2 * stats.count * frac)
+
+
+def _gather_envs(x, axis_name):
+  """(T, n) per device -> (T, N) with every device's envs (device order)."""
+  return jax.lax.all_gather(x, axis_name, axis=1, tiled=True)
+
+
+# The per-device iteration -----------------------------------------------------
+
+
+def make_local_train_step(env, cfg: PPOConfig, num_devices: int,
+                          axis_name: str = AXIS) -> Callable:
+  """step(TrainState of ONE device, n envs) -> (TrainState, metrics), to be
+  mapped over `axis_name` (shard_map or vmap). `cfg` is the run's config
+  (num_envs = N total). Metrics are the same on every device except
+  `grad_norm_local/*` (the device's own gradient norms before the mean)."""
+  lcfg = local_config(cfg, num_devices)
+  networks = make_ppo_networks(env.observation_size, env.action_size, lcfg)
+  update = make_update(networks, make_optimizer(lcfg), lcfg, axis_name)
+  rollout = make_rollout(env, make_policy_apply(networks, lcfg),
+                         lcfg.unroll_length)
+  use_sampler = _uses_sampler(env, lcfg)
+  tau, mix = lcfg.sampler_temperature, lcfg.sampler_uniform_mix
+  pmean = lambda x: jax.lax.pmean(x, axis_name)
+
+  def norm(stats, obs):
+    return (normalize(stats, obs, lcfg.obs_clip)
+            if lcfg.normalize_observations else obs)
+
+  def step(ts: TrainState):
+    idx = jax.lax.axis_index(axis_name)
+    key, k_roll, k_update = jax.random.split(ts.key, 3)
+    k_roll = jax.random.fold_in(k_roll, idx)
+    k_update = jax.random.fold_in(k_update, idx)
+    logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
+    env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
+                              k_roll, logits)
+    normaliser = (update_normalizer_across(ts.normaliser, traj.obs, axis_name)
+                  if lcfg.normalize_observations else ts.normaliser)
+    values = networks.value(ts.params, norm(normaliser, traj.obs))
+    bootstrap = networks.value(ts.params, norm(normaliser, env_state.obs))
+    vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
+                          traj.truncation, lcfg.gamma, lcfg.lam)
+    batch = PPOBatch(obs=traj.obs, action=traj.action,
+                     old_log_prob=traj.log_prob, old_value=values, target=vs,
+                     advantage=adv, mask=1.0 - traj.truncation)
+    params, opt_state, metrics = update(
+        ts.params, ts.opt_state, jax.tree.map(_flatten, batch), normaliser,
+        k_update)
+
+    sampler = ts.sampler
+    if use_sampler:
+      if lcfg.sampler_mode == "value":
+        scores, mask = values, traj.first
+      else:
+        scores, mask = traj.truncation, traj.done
+      g = lambda x: _gather_envs(x, axis_name)
+      sampler = sampling.update_sampler(sampler, g(traj.start_slot),
+                                        g(scores), g(mask), lcfg.sampler_decay)
+      metrics.update(sampling.sampler_summary(sampler, tau, mix))
+
+    ep_ret, ep_len, _ = compute_episode_stats(
+        traj.reward, traj.done, traj.truncation, ts.episode_return,
+        ts.episode_length)
+    _, _, ep_metrics = compute_episode_stats(*[
+        _gather_envs(x, axis_name) for x in (traj.reward, traj.done,
+                                             traj.truncation)],
+        *[jax.lax.all_gather(x, axis_name, tiled=True)
+          for x in (ts.episode_return, ts.episode_length)])
+    metrics.update(ep_metrics)
+    metrics.update({f"env/{k}": pmean(jnp.mean(v))
+                    for k, v in traj.metrics.items()})
+    adv_mean = pmean(jnp.mean(adv))
+    metrics.update({
+        "rollout/reward": pmean(jnp.mean(traj.reward)),
+        "rollout/value": pmean(jnp.mean(values)),
+        "rollout/advantage_std": jnp.sqrt(jnp.maximum(
+            pmean(jnp.mean(adv ** 2)) - adv_mean ** 2, 0.0)),
+        "rollout/truncated_frac": pmean(jnp.mean(traj.truncation)),
+        "policy/entropy": networks.entropy(),
+        "policy/action_abs": pmean(jnp.mean(jnp.abs(traj.action))),
+        "normalizer/count": normaliser.count,
+    })
+    new = TrainState(params=params, opt_state=opt_state,
+                     normaliser=normaliser, sampler=sampler,
+                     env_state=env_state, key=key,
+                     iteration=ts.iteration + 1, episode_return=ep_ret,
+                     episode_length=ep_len)
+    return new, metrics
+
+  return step
+
+
+def make_sharded_train_step(env, cfg: PPOConfig,
+                            mesh: Mesh | None = None) -> Callable:
+  """Jitted step(stacked TrainState sharded over `mesh`) -> (TrainState,
+  metrics (D,) per name): one iteration on every device of the mesh."""
+  mesh = make_mesh() if mesh is None else mesh
+  local = make_local_train_step(env, cfg, mesh.shape[AXIS])
+
+  def body(ts):
+    ts, metrics = local(jax.tree.map(lambda x: x[0], ts))
+    return jax.tree.map(lambda x: x[None], (ts, metrics))
+
+  return jax.jit(_shard_map(body, mesh=mesh, in_specs=P(AXIS),
+                            out_specs=P(AXIS), check_vma=False))
+
+
+def make_reference_train_step(env, cfg: PPOConfig,
+                              num_devices: int) -> Callable:
+  """The same iteration as `make_sharded_train_step` on ONE device: D
+  virtual devices as `jax.vmap(..., axis_name="data")`."""
+  return jax.jit(jax.vmap(make_local_train_step(env, cfg, num_devices),
+                          axis_name=AXIS))
+
+
+def train_parallel(env, cfg: PPOConfig, num_iterations: int,
+                   mesh: Mesh | None = None, progress_fn=None
+                   ) -> tuple[TrainState, list[tuple[int, dict]]]:
+  """A minimal host loop: `num_iterations` sharded iterations from seed
+  cfg.seed; progress_fn(iteration, metrics as host floats) after each.
+  Returns (stacked TrainState, history). No checkpoints: `unstack` the state
+  and save it with `egokin.train.checkpoint` to keep one."""
+  mesh = make_mesh() if mesh is None else mesh
+  step = make_sharded_train_step(env, cfg, mesh)
+  ts = shard_train_state(make_parallel_train_state(
+      jax.random.PRNGKey(cfg.seed), env, cfg, mesh.shape[AXIS]), mesh)
+  history = []
+  for _ in range(num_iterations):
+    ts, metrics = step(ts)
+    host = {k: float(v[0]) for k, v in jax.device_get(metrics).items()
+            if not k.startswith("grad_norm_local/")}
+    it = int(jax.device_get(ts.iteration)[0])
+    history.append((it, host))
+    if progress_fn is not None:
+      progress_fn(it, host)
+  return ts, history
