@@ -7,6 +7,8 @@ import dataclasses
 import datetime
 import json
 
+from egokin.commands import bench_uhc
+
 
 def _ints(text: str) -> list[int]:
   return [int(t) for t in text.split(",") if t]
@@ -110,3 +112,4 @@ def register(subparsers) -> None:
   pa.add_argument("--steps", type=int, default=60)
   _common(pa)
   pa.set_defaults(func=_parity)
+  bench_uhc.register(sub)

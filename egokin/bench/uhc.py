@@ -1,0 +1,188 @@
+"""End-to-end PPO throughput on the UHC imitation env: egokin's trainer and
+Brax's own `ppo.train` on the same env.
+
+A policy step is `n_substeps` (15) physics steps. Throughput counts the
+whole PPO iteration (rollout, normaliser, GAE, all epochs of SGD): policy
+steps/s = num_envs * unroll_length * iterations / time. Every result is a
+flat dict so that `egokin bench uhc --json` can record it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import jax
+import numpy as np
+
+from egokin.envs.imitation import ImitationConfig, ImitationEnv
+from egokin.motion import synthesize_library
+from egokin.train.config import PPOConfig
+
+# Kinds that need no object: a humanoid-only scene still tracks them well.
+DEFAULT_KINDS = ("walk", "run", "crouch", "step")
+
+
+def device_memory_gib() -> float | None:
+  """Peak device memory in use since the process started (GiB), or None
+  where the backend does not report it (CPU)."""
+  try:
+    stats = jax.devices()[0].memory_stats()
+    return stats["peak_bytes_in_use"] / 2**30 if stats else None
+  except Exception:  # backends without memory_stats
+    return None
+
+
+def make_env(objects=(), clips: int = 8, seed: int = 0, kinds=DEFAULT_KINDS,
+             min_seconds: float = 4.0, max_seconds: float = 8.0,
+             config: ImitationConfig | None = None) -> ImitationEnv:
+  """An ImitationEnv on a small synthetic library (objects: scene objects)."""
+  lib = synthesize_library(clips, seed, kinds=tuple(kinds),
+                           min_seconds=min_seconds, max_seconds=max_seconds)
+  cfg = dataclasses.replace(config or ImitationConfig(),
+                            objects=tuple(objects))
+  return ImitationEnv(lib, cfg)
+
+
+def _rates(env, samples: int, seconds: float) -> dict:
+  n_sub = env.cfg.physics.n_substeps
+  return {"policy_steps_per_s": samples / seconds,
+          "physics_steps_per_s": samples * n_sub / seconds}
+
+
+def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
+                 warmup: int = 1, seed: int = 0) -> dict:
+  """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
+  PPO iteration) at `cfg.num_envs` envs.
+
+  compile_s is `lower().compile()` of the iteration (the train state's own
+  jitted construction is timed apart as init_s); `warmup` iterations run
+  untimed, then `iterations` are timed one by one (each blocked on) and the
+  median gives the rates.
+  """
+  from egokin.train.ppo import make_train_state, make_train_step
+  t0 = time.perf_counter()
+  ts = jax.jit(lambda k: make_train_state(k, env, cfg))(
+      jax.random.PRNGKey(seed))
+  jax.block_until_ready(ts)
+  init_s = time.perf_counter() - t0
+  train_step = make_train_step(env, cfg)
+  t0 = time.perf_counter()
+  compiled = train_step.lower(ts).compile()
+  compile_s = time.perf_counter() - t0
+  for _ in range(warmup):
+    ts, metrics = compiled(ts)
+  jax.block_until_ready(ts)
+  times = []
+  for _ in range(iterations):
+    t0 = time.perf_counter()
+    ts, metrics = compiled(ts)
+    jax.block_until_ready((ts, metrics))
+    times.append(time.perf_counter() - t0)
+  dt = float(np.median(times))
+  reward = float(metrics["rollout/reward"])
+  return {"trainer": "egokin", "envs": cfg.num_envs,
+          "unroll_length": cfg.unroll_length, "iterations": iterations,
+          **_rates(env, cfg.batch_size, dt), "iteration_s": dt,
+          "compile_s": compile_s, "init_s": init_s,
+          "device_mem_gib": device_memory_gib(),
+          "rollout_reward": reward if math.isfinite(reward) else None,
+          "ppo": cfg.to_dict()}
+
+
+def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
+  """Brax `ppo.train` settings matching `cfg`, for `iterations` PPO
+  iterations per timed epoch (two epochs: the first also compiles).
+
+  One Brax training step = one egokin iteration: batch_size =
+  num_envs / num_minibatches sequences of unroll_length steps per minibatch,
+  so a minibatch holds num_envs * unroll_length / num_minibatches samples,
+  as egokin's; num_updates_per_batch = num_epochs. Networks: the same hidden
+  sizes and activation, a plain Normal policy (no tanh) with a learned log
+  std starting at exp(log_std) (egokin's is fixed). One Adam rate
+  (policy_lr; egokin has one per network); no entropy term (egokin has
+  none). Differences in the maths, not in the work per step.
+  """
+  from brax.training.agents.ppo import networks as ppo_networks
+  from flax import linen
+  if cfg.num_envs % cfg.num_minibatches:
+    raise ValueError(f"Brax needs num_envs ({cfg.num_envs}) divisible by "
+                     f"num_minibatches ({cfg.num_minibatches})")
+  activation = {"tanh": linen.tanh, "relu": linen.relu, "silu": linen.silu,
+                "elu": linen.elu}[cfg.activation]
+  network_factory = functools.partial(
+      ppo_networks.make_ppo_networks,
+      policy_hidden_layer_sizes=tuple(cfg.policy_hidden_sizes),
+      value_hidden_layer_sizes=tuple(cfg.value_hidden_sizes),
+      activation=activation, distribution_type="normal",
+      noise_std_type="log", init_noise_std=float(np.exp(cfg.log_std)))
+  steps_per_iteration = cfg.num_envs * cfg.unroll_length
+  return dict(
+      num_timesteps=2 * iterations * steps_per_iteration,
+      num_evals=3,  # 2 training epochs; progress_fn after each
+      run_evals=False, num_eval_envs=1, num_envs=cfg.num_envs,
+      unroll_length=cfg.unroll_length,
+      batch_size=cfg.num_envs // cfg.num_minibatches,
+      num_minibatches=cfg.num_minibatches,
+      num_updates_per_batch=cfg.num_epochs, learning_rate=cfg.policy_lr,
+      entropy_cost=0.0, discounting=cfg.gamma, gae_lambda=cfg.lam,
+      clipping_epsilon=cfg.clip_eps, max_grad_norm=cfg.max_grad_norm,
+      normalize_observations=cfg.normalize_observations,
+      vf_loss_coefficient=cfg.value_loss_coef,
+      normalize_advantage=cfg.normalize_advantages,
+      network_factory=network_factory, seed=cfg.seed,
+      # ppo.train refuses None even where wrap_env_fn ignores it.
+      episode_length=1000)
+
+
+def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
+               default_wrap: bool = False) -> dict:
+  """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
+
+  Timing: `brax_train_kwargs` makes ppo.train run two training epochs of
+  `iterations` training steps each (num_evals=3, run_evals=False), each
+  epoch one pmapped `lax.scan` timed by Brax itself
+  (`training_epoch_with_timing`, blocked on its metrics). The first epoch
+  also compiles; the second is the steady state: its `training/sps` (env
+  steps per second, = policy steps/s) gives the rates, and compile_s is
+  the first epoch's time minus the second's. total_s is the whole
+  `ppo.train` call (setup, reset, both epochs). With `default_wrap` the
+  adapter runs under Brax's default Episode + AutoReset wrappers
+  (episode_length = the env's max_episode_steps) instead of
+  `brax_adapter.wrap_for_training`.
+  """
+  from brax.training.agents.ppo import train as ppo_train
+  from egokin.envs import brax_adapter
+  kwargs = brax_train_kwargs(cfg, iterations)
+  if default_wrap:
+    kwargs["episode_length"] = env.cfg.max_episode_steps
+  else:
+    kwargs["wrap_env_fn"] = brax_adapter.wrap_for_training
+  reports = []
+
+  def progress(step, metrics):
+    reports.append((int(step), {k: float(v) for k, v in metrics.items()
+                                if k.startswith("training/")}))
+
+  t0 = time.perf_counter()
+  ppo_train.train(environment=brax_adapter.BraxAdapter(env),
+                  progress_fn=progress, **kwargs)
+  total_s = time.perf_counter() - t0
+  if len(reports) != 2:
+    raise RuntimeError(f"expected 2 Brax progress reports, got {reports}")
+  (_, first), (_, second) = reports
+  walltime_1 = first["training/walltime"]
+  epoch_2 = second["training/walltime"] - walltime_1
+  sps = second["training/sps"]
+  n_sub = env.cfg.physics.n_substeps
+  return {"trainer": "brax", "envs": cfg.num_envs,
+          "unroll_length": cfg.unroll_length, "iterations": iterations,
+          "policy_steps_per_s": sps, "physics_steps_per_s": sps * n_sub,
+          "iteration_s": epoch_2 / iterations,
+          "compile_s": max(walltime_1 - epoch_2, 0.0), "total_s": total_s,
+          "device_mem_gib": device_memory_gib(),
+          "wrap": "default" if default_wrap else "egokin",
+          "brax_kwargs": {k: v for k, v in kwargs.items()
+                          if isinstance(v, (int, float, str, bool))}}

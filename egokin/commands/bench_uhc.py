@@ -1,0 +1,83 @@
+"""`egokin bench uhc`: end-to-end PPO throughput, egokin's trainer and Brax's.
+
+    egokin bench uhc --envs 1024,4096 --iterations 3 --brax --json OUT.json
+
+Per env count: one row for egokin's trainer and, with --brax, one for Brax's
+`ppo.train` on the same env (`egokin.bench.uhc`). The PPO settings are the
+UHC defaults (`PPOConfig`) with `--unroll`, `--set key=value` overrides;
+the JSON is rewritten after every row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+
+
+def _fmt_row(r: dict) -> str:
+  mem = r.get("device_mem_gib")
+  return (f"{r['trainer']:<7} envs={r['envs']:<6} "
+          f"policy/s={r['policy_steps_per_s']:>10.0f} "
+          f"physics/s={r['physics_steps_per_s']:>11.0f} "
+          f"iteration={r['iteration_s']:.3f}s compile={r['compile_s']:.1f}s"
+          + (f" mem={mem:.2f}GiB" if mem else ""))
+
+
+def _run(args) -> int:
+  from egokin.bench import physics as bp
+  from egokin.bench import uhc
+  from egokin.io import atomic_write_json
+  from egokin.train.config import PPOConfig
+  objects = tuple(o for o in args.objects.split(",") if o)
+  base = PPOConfig(unroll_length=args.unroll).replace_from_strings(args.set)
+  env = uhc.make_env(objects, clips=args.clips)
+  header = {"device": bp.device_name(),
+            "date": datetime.date.today().isoformat(), "objects": objects,
+            "clips": args.clips, "iterations": args.iterations,
+            "physics": dataclasses.asdict(env.cfg.physics)}
+  print(f"# {header['device']}  {header['date']}  objects={list(objects)}  "
+        f"unroll={base.unroll_length} minibatches={base.num_minibatches} "
+        f"epochs={base.num_epochs}", flush=True)
+  rows = []
+
+  def emit(r):
+    rows.append(r)
+    print(_fmt_row(r), flush=True)
+    if args.json:  # after every row, so a cut-off run keeps what it measured
+      atomic_write_json(args.json, {**header, "results": rows})
+
+  for n in [int(t) for t in args.envs.split(",") if t]:
+    cfg = dataclasses.replace(base, num_envs=n)
+    emit(uhc.bench_egokin(env, cfg, iterations=args.iterations))
+    if args.brax:
+      try:
+        emit(uhc.bench_brax(env, cfg, iterations=args.iterations))
+      except Exception as e:  # a failed Brax run is a result too
+        print(f"brax    envs={n:<6} failed: {type(e).__name__}: {e}",
+              flush=True)
+        rows.append({"trainer": "brax", "envs": n,
+                     "error": f"{type(e).__name__}: {e}"})
+        if args.json:
+          atomic_write_json(args.json, {**header, "results": rows})
+  return 0
+
+
+def register(sub) -> None:
+  """Adds `uhc` to the `egokin bench` subcommands."""
+  p = sub.add_parser("uhc", help="PPO iterations/s on the imitation env "
+                                 "(egokin trainer, optionally Brax's)")
+  p.add_argument("--envs", default="1024,4096",
+                 help="env counts (comma-separated)")
+  p.add_argument("--iterations", type=int, default=3,
+                 help="timed PPO iterations per env count")
+  p.add_argument("--unroll", type=int, default=24, help="unroll length")
+  p.add_argument("--brax", action="store_true",
+                 help="also time Brax's ppo.train on the same env")
+  p.add_argument("--objects", default="",
+                 help="scene objects, e.g. chair,box,obstacle,platform")
+  p.add_argument("--clips", type=int, default=8,
+                 help="clips in the synthetic library")
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                 help="PPOConfig override (repeatable), e.g. num_epochs=5")
+  p.add_argument("--json", help="write the results here")
+  p.set_defaults(func=_run)

@@ -1,0 +1,73 @@
+"""`egokin bench uhc`: the egokin trainer's row, the Brax adapter and Brax's
+own ppo.train on it (CPU, tiny: humanoid-only scene, 2 envs, unroll 2)."""
+
+import math
+
+import jax
+import pytest
+
+from egokin.bench import uhc
+from egokin.envs.imitation import ImitationConfig
+from egokin.train.config import PPOConfig
+
+TINY = PPOConfig(num_envs=2, unroll_length=2, num_minibatches=2,
+                 num_epochs=1, policy_hidden_sizes=(16,),
+                 value_hidden_sizes=(16,))
+
+
+@pytest.fixture(scope="module")
+def env():
+  return uhc.make_env((), clips=2, kinds=("walk", "crouch"), min_seconds=2,
+                      max_seconds=3, config=ImitationConfig(objects=()))
+
+
+def _check_rates(row):
+  for k in ("policy_steps_per_s", "physics_steps_per_s", "iteration_s",
+            "compile_s"):
+    assert math.isfinite(row[k]) and row[k] > 0, (k, row[k])
+  assert row["physics_steps_per_s"] == pytest.approx(
+      15 * row["policy_steps_per_s"])
+
+
+def test_brax_adapter_reset(env):
+  from brax.envs import base as brax_base
+  from egokin.envs import brax_adapter
+  adapter = brax_adapter.BraxAdapter(env)
+  assert isinstance(adapter, brax_base.Env)
+  assert adapter.observation_size == env.observation_size
+  assert adapter.action_size == 75 and adapter.backend == "mjx"
+  wrapped = brax_adapter.wrap_for_training(adapter)
+  state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+  assert isinstance(state, brax_base.State)
+  assert state.obs.shape == (3, env.observation_size)
+  assert state.pipeline_state.qpos.shape[0] == 3
+  assert state.info["truncation"].shape == (3,)
+  assert set(state.info["episode_metrics"]) >= {"sum_reward", "length"}
+  one = adapter.to_egokin(jax.tree.map(lambda x: x[0], state))
+  assert int(one.info["steps"]) == 0
+
+
+def test_bench_egokin_row(env):
+  row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0)
+  _check_rates(row)
+  assert row["trainer"] == "egokin" and row["envs"] == 2
+  assert row["ppo"]["num_envs"] == 2 and row["init_s"] > 0
+  assert row["policy_steps_per_s"] == pytest.approx(4 / row["iteration_s"])
+
+
+def test_brax_kwargs_match_egokin():
+  kw = uhc.brax_train_kwargs(PPOConfig(num_envs=4096, unroll_length=12), 3)
+  # One Brax training step = one egokin iteration: same samples, minibatches.
+  assert kw["batch_size"] * kw["num_minibatches"] == 4096
+  assert kw["num_timesteps"] == 2 * 3 * 4096 * 12
+  assert kw["num_updates_per_batch"] == 10
+  with pytest.raises(ValueError, match="divisible"):
+    uhc.brax_train_kwargs(PPOConfig(num_envs=24, unroll_length=2), 1)
+
+
+@pytest.mark.slow
+def test_bench_brax_row(env):
+  row = uhc.bench_brax(env, TINY, iterations=1)
+  assert row["trainer"] == "brax" and row["wrap"] == "egokin"
+  _check_rates(row)
+  assert row["total_s"] > row["compile_s"]
