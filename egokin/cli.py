@@ -21,6 +21,7 @@ _COMMAND_MODULES = (
     "egokin.commands.data",
     "egokin.commands.synth",
     "egokin.commands.train",
+    "egokin.commands.sweep",
     "egokin.commands.features",
     "egokin.commands.eval",
 )
