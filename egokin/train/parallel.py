@@ -281,6 +281,12 @@ def make_reference_train_step(env, cfg: PPOConfig,
                           axis_name=AXIS))
 
 
+def _first_local(x: jax.Array) -> float:
+  """The value on this process's first device (all devices hold the same
+  replicated value; on several hosts only local shards are readable)."""
+  return float(np.asarray(x.addressable_data(0)).reshape(-1)[0])
+
+
 def train_parallel(env, cfg: PPOConfig, num_iterations: int,
                    mesh: Mesh | None = None, progress_fn=None
                    ) -> tuple[TrainState, list[tuple[int, dict]]]:
@@ -295,9 +301,9 @@ def train_parallel(env, cfg: PPOConfig, num_iterations: int,
   history = []
   for _ in range(num_iterations):
     ts, metrics = step(ts)
-    host = {k: float(v[0]) for k, v in jax.device_get(metrics).items()
+    host = {k: _first_local(v) for k, v in metrics.items()
             if not k.startswith("grad_norm_local/")}
-    it = int(jax.device_get(ts.iteration)[0])
+    it = int(_first_local(ts.iteration))
     history.append((it, host))
     if progress_fn is not None:
       progress_fn(it, host)
