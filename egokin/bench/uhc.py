@@ -9,12 +9,14 @@ flat dict so that `egokin bench uhc --json` can record it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
@@ -137,6 +139,34 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
       episode_length=1000)
 
 
+def _device_put_replicated(x, devices):
+  """jax.device_put_replicated (removed in jax 0.10) from public APIs."""
+  mesh = jax.sharding.Mesh(np.array(devices), ("replica",))
+  sharding = jax.sharding.NamedSharding(mesh,
+                                        jax.sharding.PartitionSpec("replica"))
+  return jax.tree.map(lambda a: jax.device_put(
+      jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+
+@contextlib.contextmanager
+def brax_jax_compat():
+  """Brax 0.14's ppo.train calls `jax.device_put_replicated`, which jax 0.10
+  removed: provide it for the duration of the `with` block only."""
+  try:
+    jax.device_put_replicated  # noqa: B018
+    present = True
+  except AttributeError:
+    present = False
+  if present:
+    yield
+    return
+  jax.device_put_replicated = _device_put_replicated
+  try:
+    yield
+  finally:
+    del jax.device_put_replicated
+
+
 def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                default_wrap: bool = False) -> dict:
   """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
@@ -167,8 +197,9 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                                 if k.startswith("training/")}))
 
   t0 = time.perf_counter()
-  ppo_train.train(environment=brax_adapter.BraxAdapter(env),
-                  progress_fn=progress, **kwargs)
+  with brax_jax_compat():
+    ppo_train.train(environment=brax_adapter.BraxAdapter(env),
+                    progress_fn=progress, **kwargs)
   total_s = time.perf_counter() - t0
   if len(reports) != 2:
     raise RuntimeError(f"expected 2 Brax progress reports, got {reports}")

@@ -48,7 +48,8 @@ def _run(args) -> int:
 
   for n in [int(t) for t in args.envs.split(",") if t]:
     cfg = dataclasses.replace(base, num_envs=n)
-    emit(uhc.bench_egokin(env, cfg, iterations=args.iterations))
+    if not args.skip_egokin:
+      emit(uhc.bench_egokin(env, cfg, iterations=args.iterations))
     if args.brax:
       try:
         emit(uhc.bench_brax(env, cfg, iterations=args.iterations))
@@ -73,6 +74,8 @@ def register(sub) -> None:
   p.add_argument("--unroll", type=int, default=24, help="unroll length")
   p.add_argument("--brax", action="store_true",
                  help="also time Brax's ppo.train on the same env")
+  p.add_argument("--skip-egokin", action="store_true",
+                 help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",
                  help="scene objects, e.g. chair,box,obstacle,platform")
   p.add_argument("--clips", type=int, default=8,
