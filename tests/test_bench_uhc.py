@@ -59,7 +59,7 @@ def test_brax_kwargs_match_egokin():
   kw = uhc.brax_train_kwargs(PPOConfig(num_envs=4096, unroll_length=12), 3)
   # One Brax training step = one egokin iteration: same samples, minibatches.
   assert kw["batch_size"] * kw["num_minibatches"] == 4096
-  assert kw["num_timesteps"] == 2 * 3 * 4096 * 12
+  assert kw["num_timesteps"] == uhc.BRAX_EPOCHS * 3 * 4096 * 12
   assert kw["num_updates_per_batch"] == 10
   with pytest.raises(ValueError, match="divisible"):
     uhc.brax_train_kwargs(PPOConfig(num_envs=24, unroll_length=2), 1)
@@ -71,3 +71,5 @@ def test_bench_brax_row(env):
   assert row["trainer"] == "brax" and row["wrap"] == "egokin"
   _check_rates(row)
   assert row["total_s"] > row["compile_s"]
+  # Only the first of the 3 epochs compiles (no recompilation on epoch 2).
+  assert max(row["epoch_s"][1:]) < 0.1 * row["epoch_s"][0]

@@ -23,6 +23,8 @@ from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.motion import synthesize_library
 from egokin.train.config import PPOConfig
 
+BRAX_EPOCHS = 3  # Brax training epochs per measurement; the last is timed
+
 # Kinds that need no object: a humanoid-only scene still tracks them well.
 DEFAULT_KINDS = ("walk", "run", "crouch", "step")
 
@@ -96,7 +98,7 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
 
 def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
   """Brax `ppo.train` settings matching `cfg`, for `iterations` PPO
-  iterations per timed epoch (two epochs: the first also compiles).
+  iterations per training epoch, `BRAX_EPOCHS` epochs (the first compiles).
 
   One Brax training step = one egokin iteration: batch_size =
   num_envs / num_minibatches sequences of unroll_length steps per minibatch,
@@ -122,8 +124,8 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
       noise_std_type="log", init_noise_std=float(np.exp(cfg.log_std)))
   steps_per_iteration = cfg.num_envs * cfg.unroll_length
   return dict(
-      num_timesteps=2 * iterations * steps_per_iteration,
-      num_evals=3,  # 2 training epochs; progress_fn after each
+      num_timesteps=BRAX_EPOCHS * iterations * steps_per_iteration,
+      num_evals=BRAX_EPOCHS + 1,  # progress_fn after each training epoch
       run_evals=False, num_eval_envs=1, num_envs=cfg.num_envs,
       unroll_length=cfg.unroll_length,
       batch_size=cfg.num_envs // cfg.num_minibatches,
@@ -140,10 +142,14 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
 
 
 def _device_put_replicated(x, devices):
-  """jax.device_put_replicated (removed in jax 0.10) from public APIs."""
-  mesh = jax.sharding.Mesh(np.array(devices), ("replica",))
-  sharding = jax.sharding.NamedSharding(mesh,
-                                        jax.sharding.PartitionSpec("replica"))
+  """jax.device_put_replicated (removed in jax 0.10) from public APIs.
+
+  The mesh axis is named as Brax's pmap axis ('i'), so the arrays carry the
+  sharding that the pmapped training epoch returns: its second call then
+  reuses the first call's compilation (with another name it compiled again).
+  """
+  mesh = jax.sharding.Mesh(np.array(devices), ("i",))
+  sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("i"))
   return jax.tree.map(lambda a: jax.device_put(
       jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
 
@@ -171,14 +177,17 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                default_wrap: bool = False) -> dict:
   """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
 
-  Timing: `brax_train_kwargs` makes ppo.train run two training epochs of
-  `iterations` training steps each (num_evals=3, run_evals=False), each
-  epoch one pmapped `lax.scan` timed by Brax itself
-  (`training_epoch_with_timing`, blocked on its metrics). The first epoch
-  also compiles; the second is the steady state: its `training/sps` (env
-  steps per second, = policy steps/s) gives the rates, and compile_s is
-  the first epoch's time minus the second's. total_s is the whole
-  `ppo.train` call (setup, reset, both epochs). With `default_wrap` the
+  Timing: `brax_train_kwargs` makes ppo.train run BRAX_EPOCHS (3) training
+  epochs of `iterations` training steps each (num_evals=4,
+  run_evals=False), each epoch one pmapped `lax.scan` timed by Brax itself
+  (`training_epoch_with_timing`, blocked on its metrics; reported through
+  progress_fn as `training/sps` and `training/walltime`). The first epoch
+  compiles; the last is the steady state: its `training/sps` (env steps per
+  second, = policy steps/s, the update included) gives the rates.
+  compile_s is the time of the epochs before the last beyond their steady
+  cost (so it also counts a recompilation, should the second epoch
+  compile again); epoch_s lists every epoch's time. total_s is the whole
+  `ppo.train` call (setup, reset, all epochs). With `default_wrap` the
   adapter runs under Brax's default Episode + AutoReset wrappers
   (episode_length = the env's max_episode_steps) instead of
   `brax_adapter.wrap_for_training`.
@@ -201,19 +210,22 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
     ppo_train.train(environment=brax_adapter.BraxAdapter(env),
                     progress_fn=progress, **kwargs)
   total_s = time.perf_counter() - t0
-  if len(reports) != 2:
-    raise RuntimeError(f"expected 2 Brax progress reports, got {reports}")
-  (_, first), (_, second) = reports
-  walltime_1 = first["training/walltime"]
-  epoch_2 = second["training/walltime"] - walltime_1
-  sps = second["training/sps"]
+  if len(reports) != BRAX_EPOCHS:
+    raise RuntimeError(f"expected {BRAX_EPOCHS} Brax progress reports, got "
+                       f"{reports}")
+  walltimes = [m["training/walltime"] for _, m in reports]
+  epoch_s = list(np.diff([0.0] + walltimes))
+  steady = epoch_s[-1]
+  sps = reports[-1][1]["training/sps"]
   n_sub = env.cfg.physics.n_substeps
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
           "policy_steps_per_s": sps, "physics_steps_per_s": sps * n_sub,
-          "iteration_s": epoch_2 / iterations,
-          "compile_s": max(walltime_1 - epoch_2, 0.0), "total_s": total_s,
+          "iteration_s": steady / iterations,
+          "compile_s": max(walltimes[-2] - (BRAX_EPOCHS - 1) * steady, 0.0),
+          "epoch_s": [float(t) for t in epoch_s], "total_s": total_s,
           "device_mem_gib": device_memory_gib(),
           "wrap": "default" if default_wrap else "egokin",
+          "ppo": cfg.to_dict(),
           "brax_kwargs": {k: v for k, v in kwargs.items()
                           if isinstance(v, (int, float, str, bool))}}
