@@ -53,7 +53,8 @@ def _assert_same_run(ts_a, hist_a, ts_b, hist_b):
   for (_, ma), (_, mb) in zip(hist_a, hist_b):
     assert ma.keys() == mb.keys()
     for k in ma:
-      np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)
+      if not k.startswith("time/"):  # wall-clock timings differ
+        np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)
 
 
 def test_training_improves_return(env, train_step, tmp_path):

@@ -30,7 +30,8 @@ Optional parts, detected with `hasattr`:
   the slot of the current episode.
 * Compact exact checkpoints: `save_state(state) -> pytree` keeps what `step`
   and the trainer read (for MJX: qpos, qvel, qacc_warmstart, act, ctrl, time,
-  plus obs and info); `load_state(saved) -> State` rebuilds a state that steps
+  plus info, and obs unless it can be recomputed from them);
+  `load_state(saved) -> State` rebuilds a state that steps
   exactly like the saved one. Both are written for one env; the trainer vmaps
   them.
 """

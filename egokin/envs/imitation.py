@@ -318,19 +318,25 @@ class ImitationEnv:
     d = state.data
     saved = {"qpos": d.qpos, "qvel": d.qvel,
              "qacc_warmstart": d.qacc_warmstart, "ctrl": d.ctrl,
-             "time": d.time, "obs": state.obs, "reward": state.reward,
+             "time": d.time, "reward": state.reward,
              "done": state.done, "metrics": state.metrics, "info": state.info}
     if self.mx.nmocap:  # orbax refuses zero-size arrays
       saved.update(mocap_pos=d.mocap_pos, mocap_quat=d.mocap_quat)
     return saved
 
   def load_state(self, saved) -> State:
+    """Rebuilds a saved state; the observation is recomputed from qpos, qvel
+    and (clip, frame), as `step` computes it (it is 661 of ~1,000 floats per
+    env, so checkpoints are 3x smaller without it)."""
     d = self._data0.replace(
         qpos=saved["qpos"], qvel=saved["qvel"],
         qacc_warmstart=saved["qacc_warmstart"], ctrl=saved["ctrl"],
         time=saved["time"],
         mocap_pos=saved.get("mocap_pos", self._data0.mocap_pos),
         mocap_quat=saved.get("mocap_quat", self._data0.mocap_quat))
-    return State(data=d, obs=saved["obs"], reward=saved["reward"],
+    info = saved["info"]
+    obs = self._observe_state(d.qpos[:C.NQ], d.qvel[:C.NV], info["clip"],
+                              info["frame"])
+    return State(data=d, obs=obs, reward=saved["reward"],
                  done=saved["done"], metrics=saved["metrics"],
                  info=saved["info"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 import warnings
 from collections.abc import Callable
 
@@ -122,9 +123,16 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
                                     int(ts.iteration))
     history = []
     with StopRequest() as stop:
+      t_last = time.perf_counter()
       while int(ts.iteration) < cfg.total_iterations:
         ts, metrics = step(ts)
         it = int(ts.iteration)
+        now = time.perf_counter()
+        # Host wall time of the iteration (the first one includes compiling).
+        metrics = dict(metrics, **{
+            "time/iteration_s": now - t_last,
+            "time/policy_steps_per_s": cfg.batch_size / (now - t_last)})
+        t_last = now
         if evaluate is not None and it % cfg.eval_every == 0:
           metrics = dict(metrics, **evaluate(
               ts.params, ts.normaliser, jax.random.fold_in(eval_key, it)))
@@ -135,6 +143,7 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
           ckpt.save(ts, cfg)
         if stop.requested:
           break
+        t_last = time.perf_counter()  # not counting logs and checkpoints
       ckpt.save(ts, cfg)
   finally:
     ckpt.close()

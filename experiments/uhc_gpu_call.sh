@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# One device call of the shipped UHC's training run (experiments/uhc_h100.json).
+#
+#   RUN=runs/uhc BUDGET=480 PACK=$OUT bash experiments/uhc_gpu_call.sh
+#
+# Trains for at most BUDGET seconds of wall time, continuing the newest
+# checkpoint in RUN if there is one (SIGINT at the deadline: the loop writes a
+# checkpoint and exits), then, with PACK set, writes RUN (newest checkpoint,
+# logs, configs) as PACK/uhc_run.tgz.part-aa, -ab, ... (15 MB pieces, the
+# device tool's file limit). Unpack with
+#   cat uhc_run.tgz.part-* | tar xzf - -C DIR
+# The device calls that trained the shipped controller are listed in docs/UHC.md.
+set -euo pipefail
+RUN=${RUN:-runs/uhc}
+BUDGET=${BUDGET:-480}
+CONFIG=${CONFIG:-experiments/uhc_h100.json}
+args=(train uhc --config "$CONFIG" --out "$RUN")
+if compgen -G "$RUN/ckpt_*" >/dev/null; then args+=(--resume "$RUN"); fi
+status=0
+timeout -s INT -k 90 "$BUDGET" python3 -m egokin.cli "${args[@]}" || status=$?
+if [ "$status" -ne 0 ] && [ "$status" -ne 124 ]; then exit "$status"; fi
+if [ -n "${PACK:-}" ]; then
+  tar czf - -C "$(dirname "$RUN")" "$(basename "$RUN")" \
+    | split -b 15m - "$PACK/uhc_run.tgz.part-"
+  ls -la "$PACK"
+fi
