@@ -109,6 +109,16 @@ def observe(qpos, qvel, ref_qpos, ref_body_pos, ref_body_quat) -> jnp.ndarray:
   return jnp.concatenate([cur, tgt, diff])
 
 
+def residual_controls(action, target_joints, force_scale: float,
+                      force_limit: float):
+  """The UHC's action mapping: PD targets = target joint angles (69,) + the
+  first 69 numbers; root wrench (6,, heading frame) = the last 6 times
+  `force_scale`, clipped to +-`force_limit`."""
+  ctrl = target_joints + action[:C.NU]
+  wrench = jnp.clip(action[C.NU:] * force_scale, -force_limit, force_limit)
+  return ctrl, wrench
+
+
 class ImitationEnv:
   """The UHC env over a `MotionLibrary` (see the module docstring)."""
 
@@ -246,11 +256,9 @@ class ImitationEnv:
 
   def _ctrl_and_wrench(self, action, clip, frame):
     nxt = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
-    target = self.library.qpos[clip, nxt, 7:]
-    ctrl = target + action[:C.NU]
-    lim = self.cfg.residual_force_limit
-    wrench = jnp.clip(action[C.NU:] * self.cfg.residual_force_scale, -lim, lim)
-    return ctrl, wrench
+    return residual_controls(action, self.library.qpos[clip, nxt, 7:],
+                             self.cfg.residual_force_scale,
+                             self.cfg.residual_force_limit)
 
   def step(self, state: State, action: jnp.ndarray, sample_logits=None) -> State:
     info = state.info

@@ -37,13 +37,37 @@ class Policy:
   iteration: int
 
 
-def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
-  """Restores the newest checkpoint of a `egokin train uhc` run directory."""
+def _run_config(run_dir: str):
   run_json = os.path.join(run_dir, "run.json")
   if not os.path.isfile(run_json):
     raise FileNotFoundError(f"{run_dir}: no run.json (not a `egokin train "
                             "uhc` run directory)")
-  cfg = uhc_run.load_run_config(run_json)
+  return uhc_run.load_run_config(run_json)
+
+
+def _train_env(cfg, lib, scene=None) -> ImitationEnv:
+  """The training env of a run: the checkpoint's shapes are its shapes."""
+  train_idx = lib.indices("train")
+  return ImitationEnv(
+      lib.subset(train_idx if train_idx.size else np.arange(lib.num_clips)),
+      uhc_run.make_env_config(cfg.env), scene=scene)
+
+
+def restore_run(run_dir: str, library=None, scene=None):
+  """(TrainState, RunConfig) of the newest checkpoint of a run directory."""
+  cfg = _run_config(run_dir)
+  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
+  train_env = _train_env(cfg, lib, scene)
+  template = make_train_state(jax.random.PRNGKey(0), train_env, cfg.ppo)
+  restored = ckpt_lib.restore_latest(run_dir, template, train_env)
+  if restored is None:
+    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
+  return restored[0], cfg
+
+
+def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
+  """Restores the newest checkpoint of a `egokin train uhc` run directory."""
+  cfg = _run_config(run_dir)
   lib = library if library is not None else uhc_run.load_motions(cfg.motions)
   idx = lib.indices(split)
   if idx.size == 0:
@@ -51,17 +75,8 @@ def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
   env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
                                 max_episode_steps=lib.max_len + 1)
   env = ImitationEnv(lib.subset(idx), env_cfg)
-  # The checkpoint's shapes are those of the training env (its start slots).
-  train_idx = lib.indices("train")
-  train_env = ImitationEnv(
-      lib.subset(train_idx if train_idx.size else np.arange(lib.num_clips)),
-      uhc_run.make_env_config(cfg.env), scene=env.scene)
+  ts, _ = restore_run(run_dir, lib, scene=env.scene)
   ppo = cfg.ppo
-  template = make_train_state(jax.random.PRNGKey(0), train_env, ppo)
-  restored = ckpt_lib.restore_latest(run_dir, template, train_env)
-  if restored is None:
-    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
-  ts = restored[0]
   networks = make_ppo_networks(env.observation_size, env.action_size, ppo)
   apply = make_policy_apply(networks, ppo, deterministic=True)
   params = (ts.params, ts.normaliser)

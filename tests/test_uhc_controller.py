@@ -1,0 +1,100 @@
+"""The frozen UHC as a controller: same action as in training, round trip."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from egokin.envs.imitation import ImitationConfig, ImitationEnv
+from egokin.motion import synthesize_library
+from egokin.policies import uhc as uhc_lib
+from egokin.policies.networks import make_ppo_networks
+from egokin.train.config import PPOConfig
+from egokin.train.normalize import RunningStats, normalize
+
+
+@pytest.fixture(scope="module")
+def setup():
+  lib = synthesize_library(2, seed=3, kinds=("walk", "crouch"),
+                           min_seconds=2, max_seconds=2)
+  env_cfg = ImitationConfig(objects=(), residual_force_scale=50.0,
+                            residual_force_limit=30.0)
+  env = ImitationEnv(lib, env_cfg)
+  cfg = PPOConfig(policy_hidden_sizes=(16, 8), value_hidden_sizes=(8,))
+  nets = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  params = nets.init(jax.random.PRNGKey(0))
+  # Larger last layer than the init's, so actions are far from zero.
+  params["policy"] = jax.tree.map(lambda x: 30.0 * x, params["policy"])
+  k1, k2 = jax.random.split(jax.random.PRNGKey(1))
+  stats = RunningStats(
+      count=jnp.float32(100.0),
+      mean=0.1 * jax.random.normal(k1, (env.observation_size,)),
+      m2=100.0 * jnp.exp(jax.random.normal(k2, (env.observation_size,))))
+  ts = type("TS", (), {"params": params, "normaliser": stats})
+  uhc = uhc_lib.from_train_state(ts, cfg, env_cfg, info={"note": "test"})
+  return lib, env, cfg, nets, params, stats, uhc
+
+
+def _state(lib, clip, frame):
+  q = lib.qpos[clip, frame] + 0.02 * jnp.sin(jnp.arange(76.0))
+  q = q.at[3:7].set(lib.qpos[clip, frame, 3:7])
+  return q, lib.qvel[clip, frame]
+
+
+def test_action_equals_the_training_policy_on_the_env_observation(setup):
+  lib, env, cfg, nets, params, stats, uhc = setup
+  for clip, frame in ((0, 5), (1, 20)):
+    q, v = _state(lib, clip, frame)
+    obs = env._observe_state(q, v, jnp.int32(clip), jnp.int32(frame))
+    want = nets.policy_mean(params, normalize(stats, obs, cfg.obs_clip))
+    got = uhc_lib.uhc_action(uhc, q, v, lib.qpos[clip, frame + 1])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert float(jnp.max(jnp.abs(got))) > 0.05  # a non-trivial action
+    ctrl_env, wrench_env = env._ctrl_and_wrench(got, jnp.int32(clip),
+                                                jnp.int32(frame))
+    ctrl, wrench = uhc_lib.uhc_controls(uhc, got, lib.qpos[clip, frame + 1])
+    np.testing.assert_array_equal(ctrl, ctrl_env)
+    np.testing.assert_array_equal(wrench, wrench_env)
+    assert float(jnp.max(jnp.abs(wrench))) <= 30.0
+
+
+def test_save_load_round_trip_and_vmap(setup, tmp_path):
+  lib, _, _, _, _, _, uhc = setup
+  uhc_lib.save_uhc(str(tmp_path), uhc, extra={"eval": {"success": 0.5}})
+  meta = json.loads((tmp_path / "uhc.json").read_text())
+  assert meta["hidden_sizes"] == [16, 8] and meta["info"] == {"note": "test"}
+  assert meta["eval"] == {"success": 0.5}
+  loaded = uhc_lib.load_uhc(str(tmp_path))
+  assert loaded.residual_force_limit == 30.0
+  qs, vs, ts = zip(*[(*_state(lib, 0, f), lib.qpos[0, f + 1])
+                     for f in (3, 4, 5)])
+  qs, vs, ts = jnp.stack(qs), jnp.stack(vs), jnp.stack(ts)
+  batched = jax.vmap(uhc_lib.uhc_control, in_axes=(None, 0, 0, 0))
+  c1, w1 = batched(uhc, qs, vs, ts)
+  c2, w2 = batched(loaded, qs, vs, ts)
+  np.testing.assert_array_equal(c1, c2)
+  np.testing.assert_array_equal(w1, w2)
+  assert c1.shape == (3, 69) and w1.shape == (3, 6)
+
+
+def test_load_errors_name_the_file_and_key(setup, tmp_path):
+  _, _, _, _, _, _, uhc = setup
+  with pytest.raises(FileNotFoundError, match="uhc.json"):
+    uhc_lib.load_uhc(str(tmp_path))
+  uhc_lib.save_uhc(str(tmp_path), uhc)
+  meta_path = tmp_path / "uhc.json"
+  meta = json.loads(meta_path.read_text())
+  meta_path.write_text(json.dumps(dict(meta, format="other")))
+  with pytest.raises(ValueError, match="'format'"):
+    uhc_lib.load_uhc(str(tmp_path))
+  meta_path.write_text(json.dumps(dict(meta, hidden_sizes=[16, 9])))
+  with pytest.raises(ValueError, match="do not match"):
+    uhc_lib.load_uhc(str(tmp_path))
+  meta_path.write_text(json.dumps(meta))
+  with np.load(tmp_path / "uhc.npz") as z:
+    arrays = {k: z[k] for k in z.files if k != "normaliser/m2"}
+  np.savez(tmp_path / "uhc.npz", **arrays)
+  with pytest.raises(KeyError, match="normaliser/m2"):
+    uhc_lib.load_uhc(str(tmp_path))
