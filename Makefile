@@ -34,10 +34,9 @@ bench-physics: $(STAMP)
 clean:
 	rm -rf $(VENV) .pytest_cache out
 
-# Until the estimation stages land, the demo runs the data pipeline.
+# The demo: the motion of the shipped clip (assets/demo) estimated, into
+# estimate.npz, metrics.json, side_by_side.mp4 and index.html.
 DEMO_OUT ?= out/demo
 demo: $(STAMP)
-	$(BIN)/egokin model export $(DEMO_OUT)/scene.xml --objects chair,box,obstacle,platform
-	$(BIN)/egokin synth motions --n 6 --seed 0 --out $(DEMO_OUT)/motions
-	$(BIN)/egokin synth video --motions $(DEMO_OUT)/motions/motions.npz --out $(DEMO_OUT)/video --size 128 --limit 3 --preview
-	@echo "demo outputs in $(DEMO_OUT)/ (scene.xml, motions/, video/*.mp4)"
+	$(BIN)/egokin demo --out $(DEMO_OUT)
+	@echo "demo outputs in $(DEMO_OUT)/ (index.html, side_by_side.mp4, estimate.npz, metrics.json)"

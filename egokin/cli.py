@@ -24,6 +24,9 @@ _COMMAND_MODULES = (
     "egokin.commands.sweep",
     "egokin.commands.features",
     "egokin.commands.eval",
+    "egokin.commands.estimate",
+    "egokin.commands.report",
+    "egokin.commands.demo",
 )
 
 

@@ -1,0 +1,364 @@
+"""`egokin report`: every method on every split, into tables, plots, videos.
+
+    results = run_report("out/report", [load_source("data/d40")],
+                         ReportConfig(methods=("ground-truth", "uhc-replay")))
+
+For each dataset and split, each available method (`egokin.report.methods`)
+predicts every take; `egokin.evaluation.evaluate_take` scores it and
+`summarize` averages. Written to the output folder:
+
+    results.json   per dataset / split / method: the summary, every take's
+                   row, and the checkpoints the numbers came from
+    report.md      Table 1 (main methods), Table 2 (ablations), per-class
+                   success, the skipped methods and why, links to the files
+    report.html    the same, self-contained (relative links)
+    plots/         success_<dataset>_<split>.png, curves_<run>.png
+    videos/        <dataset>_<split>_<method>_<take>.mp4 (+ .png frames)
+
+A method whose checkpoint is missing is skipped and listed with the reason; a
+take on which a method fails is recorded with its error and left out of the
+means (the report says how many).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import html
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import tqdm
+
+import egokin
+from egokin import dataset as dataset_lib
+from egokin import evaluation
+from egokin.io import atomic_write_json, atomic_write_text
+from egokin.observe.render import safe_filename
+from egokin.report import methods as methods_lib
+from egokin.report import page as page_lib
+from egokin.report import plots, tables, videos
+
+SPLITS = ("train", "test")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportConfig:
+  """What `run_report` runs and renders.
+
+  Attributes:
+    methods: method names (None: every registered one).
+    splits: the splits of each dataset to evaluate.
+    limit: at most this many takes per split (None: all).
+    videos: side-by-side videos per dataset, split and method (0: none).
+    video_size: panel size, pixels.
+    video_frames: at most this many frames per video (None: the whole take).
+    video_backend: "auto" | "mujoco" | "skeleton" (`report.videos`).
+  """
+
+  methods: tuple[str, ...] | None = None
+  splits: tuple[str, ...] = ("test",)
+  limit: int | None = None
+  videos: int = 1
+  video_size: int = 128
+  video_frames: int | None = 300
+  video_backend: str = "auto"
+
+  def __post_init__(self):
+    for s in self.splits:
+      if s not in SPLITS:
+        raise ValueError(f"ReportConfig.splits: unknown split {s!r}, "
+                         f"expected {SPLITS}")
+    if self.limit is not None and self.limit < 1:
+      raise ValueError(f"ReportConfig.limit must be >= 1, got {self.limit}")
+    if self.videos < 0 or self.video_size < 8:
+      raise ValueError("ReportConfig: videos must be >= 0 and video_size "
+                       ">= 8")
+    if self.video_backend not in videos.BACKENDS:
+      raise ValueError(f"ReportConfig.video_backend must be one of "
+                       f"{videos.BACKENDS}, got {self.video_backend!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+  """A dataset to evaluate on."""
+
+  label: str
+  data: Any  # egokin.motion.AuthorsDataset
+  manifest: dataset_lib.Manifest
+
+
+def load_source(path: str, label: str | None = None) -> Source:
+  """A dataset directory (or authors' pickle) as a report source."""
+  data, manifest = dataset_lib.load_dataset(path)
+  name = label or os.path.basename(os.path.normpath(path))
+  return Source(safe_filename(name), data, manifest)
+
+
+def resolve_methods(names: Sequence[str] | None,
+                    checkpoints: Mapping[str, str]
+                    ) -> tuple[list[methods_lib.Method], dict[str, dict]]:
+  """The methods that can run, and a status record of every requested one.
+
+  Raises:
+    KeyError: an unknown method name (also in `checkpoints`).
+  """
+  known = methods_lib.registered_methods()
+  names = list(known if names is None else names)
+  for n in list(names) + list(checkpoints):
+    if n not in known:
+      raise KeyError(f"unknown method {n!r}; registered: {', '.join(known)}")
+  ready, status = [], {}
+  for n in names:
+    try:
+      m = methods_lib.make_method(n, checkpoints.get(n))
+    except methods_lib.MethodUnavailable as e:
+      print(f"egokin report: skipping {n}: {e}", file=sys.stderr)
+      status[n] = {"status": "skipped", "reason": str(e),
+                   "checkpoints": [checkpoints[n]] if n in checkpoints else []}
+      continue
+    ready.append(m)
+    status[n] = {"status": "ok", "checkpoints": list(m.checkpoints),
+                 "table": m.table, "simulated": m.simulated,
+                 "description": m.description}
+  return ready, status
+
+
+def _inputs(src: Source, name: str, split: str) -> methods_lib.TakeInputs:
+  take = src.data.takes[name]
+  files = src.manifest.takes.get(name)
+  feats = take.get("of_features")
+  return methods_lib.TakeInputs(
+      name=name, take=take,
+      features=None if feats is None else np.asarray(feats),
+      video=None if files is None else files.video,
+      camera=None if files is None else files.camera,
+      flow=None if files is None else files.flow, split=split,
+      dataset=src.manifest.root)
+
+
+def evaluate_method(method: methods_lib.Method, src: Source, split: str,
+                    names: Sequence[str], keep: int = 0
+                    ) -> tuple[list[dict], list[tuple[str, dict]]]:
+  """Rows of every take, and the predictions of the first `keep` takes."""
+  rows, kept = [], []
+  for name in tqdm.tqdm(names, desc=f"{method.name} {src.label}/{split}",
+                        unit="take", disable=not sys.stderr.isatty()):
+    inputs = _inputs(src, name, split)
+    try:
+      pred = methods_lib.check_prediction(method.name, inputs,
+                                          method.predict(inputs))
+      row = evaluation.evaluate_take(
+          pred["qpos"], inputs.take, pred["obj_pose"], fell=pred["fell"],
+          resets=pred["resets"], name=f"{src.label}/{name}")
+    except Exception as e:  # noqa: BLE001 - one take must not stop a report
+      print(f"egokin report: {method.name} failed on {src.label}/{name}: "
+            f"{type(e).__name__}: {e}", file=sys.stderr)
+      rows.append({"take": name, "error": f"{type(e).__name__}: {e}"})
+      continue
+    rows.append({"take": name, **row})
+    if len(kept) < keep:
+      kept.append((name, pred))
+  return rows, kept
+
+
+def _video(out_dir: str, cfg: ReportConfig, src: Source, split: str,
+           method: str, name: str, pred: dict) -> dict:
+  take = src.data.takes[name]
+  gt = evaluation.ground_truth(take, name)
+  files = src.manifest.takes.get(name)
+  path = os.path.join(out_dir, "videos", safe_filename(
+      f"{src.label}_{split}_{method}_{name}") + ".mp4")
+  rec = videos.side_by_side_video(
+      path, pred["qpos"], gt.qpos, obj=gt.object,
+      pred_obj_pose=pred["obj_pose"], gt_obj_pose=gt.obj_pose,
+      ego_video=None if files is None else files.video, size=cfg.video_size,
+      max_frames=cfg.video_frames, backend=cfg.video_backend)
+  return {"take": name, **dataclasses.asdict(rec)}
+
+
+def _curves(out_dir: str, runs: Sequence[str]) -> list[dict]:
+  out = []
+  for run in runs:
+    png = os.path.join(out_dir, "plots", "curves_" + safe_filename(
+        os.path.basename(os.path.normpath(run))) + ".png")
+    try:
+      out.append({"run": run, "png": plots.training_curves(run, png)})
+    except (FileNotFoundError, ValueError, plots.PlotUnavailable) as e:
+      print(f"egokin report: no training curves for {run}: {e}",
+            file=sys.stderr)
+  return out
+
+
+def run_report(out_dir: str, sources: Sequence[Source],
+               config: ReportConfig = ReportConfig(),
+               checkpoints: Mapping[str, str] | None = None,
+               runs: Sequence[str] = ()) -> dict[str, Any]:
+  """Runs the methods and writes the report (see the module docstring).
+
+  Args:
+    out_dir: output folder (created).
+    sources: datasets (`load_source`).
+    config: `ReportConfig`.
+    checkpoints: method name -> checkpoint path, overriding its default.
+    runs: run directories whose metrics.jsonl to plot (the methods'
+      checkpoint folders that have one are plotted too).
+
+  Returns:
+    The results.json content.
+  """
+  checkpoints = dict(checkpoints or {})
+  os.makedirs(out_dir, exist_ok=True)
+  ready, status = resolve_methods(config.methods, checkpoints)
+  results, notes = [], []
+  for src in sources:
+    for split in config.splits:
+      names = list(src.data.split(split))[:config.limit]
+      if not names:
+        notes.append(f"{src.label}/{split}: no takes")
+        continue
+      entry = {"dataset": src.label, "root": src.manifest.root,
+               "split": split, "takes": names, "methods": {}}
+      for m in ready:
+        rows, kept = evaluate_method(m, src, split, names, config.videos)
+        good = [r for r in rows if "error" not in r]
+        vids = [_video(out_dir, config, src, split, m.name, n, p)
+                for n, p in kept]
+        entry["methods"][m.name] = {
+            "checkpoints": list(m.checkpoints), "summary":
+            evaluation.summarize(good), "errors": len(rows) - len(good),
+            "rows": rows, "videos": vids}
+      entry["plot"] = _success_plot(out_dir, entry, status)
+      results.append(entry)
+  auto = [c for m in ready for c in m.checkpoints
+          if os.path.isfile(os.path.join(c, "metrics.jsonl"))]
+  payload = {
+      "egokin_version": egokin.__version__,
+      "created": datetime.datetime.now(datetime.timezone.utc).isoformat(
+          timespec="seconds"),
+      "config": dataclasses.asdict(config), "methods": status,
+      "results": results, "curves": _curves(out_dir, list(runs) + auto),
+      "notes": notes}
+  atomic_write_json(os.path.join(out_dir, "results.json"), payload)
+  atomic_write_text(os.path.join(out_dir, "report.md"),
+                    markdown(payload, out_dir))
+  html_page(payload, out_dir).write(os.path.join(out_dir, "report.html"))
+  return payload
+
+
+def _success_plot(out_dir: str, entry: dict, status: dict) -> str | None:
+  per = {n: r["summary"] for n, r in entry["methods"].items()
+         if status[n].get("simulated")}
+  if not per or not any(s["per_class"] for s in per.values()):
+    return None
+  png = os.path.join(out_dir, "plots", safe_filename(
+      f"success_{entry['dataset']}_{entry['split']}") + ".png")
+  try:
+    return plots.success_bars(per, png, f"S_inter per action, "
+                              f"{entry['dataset']} / {entry['split']}")
+  except plots.PlotUnavailable as e:
+    print(f"egokin report: no plots: {e}", file=sys.stderr)
+    return None
+
+
+# ---------------------------------------------------------------------------
+# Rendering.
+
+
+def entry_tables(entry: dict, status: dict) -> list[tables.Table]:
+  """Table 1, Table 2 (if any ablation ran) and per-class success."""
+  where = f"{entry['dataset']} / {entry['split']} ({len(entry['takes'])} takes)"
+  rows = {"main": [], "ablation": []}
+  for name, res in entry["methods"].items():
+    st = status[name]
+    rows[st["table"]].append(tables.TableRow(name, res["summary"],
+                                             st["simulated"]))
+  out = [tables.results_table(
+      rows["main"], f"Table 1: {where}",
+      "S_inter: success of the takes with an interaction; '-': not "
+      "simulated or not measurable. E_root / E_cam unitless; FS, PT in mm.")]
+  if rows["ablation"]:
+    out.append(tables.results_table(rows["ablation"],
+                                     f"Table 2 (ablations): {where}"))
+  out.append(tables.per_class_table(rows["main"] + rows["ablation"],
+                                    f"S_inter per action: {where}"))
+  return out
+
+
+def _rel(path: str, out_dir: str) -> str:
+  return os.path.relpath(path, out_dir).replace(os.sep, "/")
+
+
+def _method_lines(status: dict) -> list[str]:
+  lines = []
+  for name, st in status.items():
+    if st["status"] == "ok":
+      ck = ", ".join(st["checkpoints"]) or "no checkpoint"
+      desc = f"{st['description']} " if st["description"] else ""
+      lines.append(f"{name}: {desc}({ck})")
+    else:
+      lines.append(f"{name}: SKIPPED, {st['reason']}")
+  return lines
+
+
+def markdown(payload: dict, out_dir: str) -> str:
+  """report.md of a results payload."""
+  out = ["# egokin report", "",
+         f"egokin {payload['egokin_version']}, {payload['created']}.", "",
+         "## Methods", ""]
+  out += [f"- {line}" for line in _method_lines(payload["methods"])]
+  for entry in payload["results"]:
+    out += ["", f"## {entry['dataset']} / {entry['split']}", ""]
+    for t in entry_tables(entry, payload["methods"]):
+      out += [tables.to_markdown(t)]
+    if entry.get("plot"):
+      out += [f"![success per action]({_rel(entry['plot'], out_dir)})", ""]
+    for name, res in entry["methods"].items():
+      if res["errors"]:
+        out += [f"- {name}: failed on {res['errors']} takes (see "
+                "results.json)"]
+      for v in res["videos"]:
+        out += [f"- video, {name}, {v['take']}: [{_rel(v['path'], out_dir)}]"
+                f"({_rel(v['path'], out_dir)}) ([frames]"
+                f"({_rel(v['sheet'], out_dir)}); {v['backend']})"]
+  if payload["curves"]:
+    out += ["", "## Training curves", ""]
+    out += [f"![{c['run']}]({_rel(c['png'], out_dir)})" for c in
+            payload["curves"]]
+  if payload["notes"]:
+    out += ["", "## Notes", ""] + [f"- {n}" for n in payload["notes"]]
+  return "\n".join(out) + "\n"
+
+
+def html_page(payload: dict, out_dir: str) -> page_lib.Page:
+  """report.html of a results payload (write it into `out_dir`)."""
+  page = page_lib.Page("egokin report")
+  page.paragraph(f"egokin {payload['egokin_version']}, {payload['created']}.")
+  page.heading("Methods")
+  page.html("<ul>" + "".join(f"<li>{html.escape(line)}</li>"
+                             for line in _method_lines(payload["methods"]))
+            + "</ul>")
+  for entry in payload["results"]:
+    page.heading(f"{entry['dataset']} / {entry['split']}")
+    for t in entry_tables(entry, payload["methods"]):
+      page.html(tables.to_html(t))
+    if entry.get("plot"):
+      page.image(entry["plot"], "success per action")
+    for name, res in entry["methods"].items():
+      for v in res["videos"]:
+        page.video(v["path"], f"{name}, {v['take']}: input | estimate | "
+                   f"ground truth ({v['backend']})", poster=v["sheet"])
+  if payload["curves"]:
+    page.heading("Training curves")
+    for c in payload["curves"]:
+      page.image(c["png"], c["run"])
+  if payload["notes"]:
+    page.heading("Notes")
+    for n in payload["notes"]:
+      page.paragraph(n)
+  page.link(os.path.join(out_dir, "results.json"), "results.json (every number, per take, with "
+            "its checkpoint)")
+  return page

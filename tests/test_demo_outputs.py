@@ -1,0 +1,120 @@
+"""The demo: the shipped clip's files agree, the outputs, `egokin demo`."""
+
+import importlib.util
+import json
+import os
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from egokin import cli, demo, evaluation
+from egokin.commands.metrics import load_sequence
+from egokin.observe import camera, objects
+from egokin.observe import video as video_lib
+
+
+@pytest.fixture(scope="module")
+def take():
+  return demo.demo_take()
+
+
+def test_shipped_clip_files_agree(take):
+  files = demo.demo_files()
+  assert sum(os.path.getsize(p) for p in files.values()) < 1_000_000
+  n = take["qpos"].shape[0]
+  assert n == 120  # 4 s at 30 fps
+  info = video_lib.video_info(files["video"])
+  assert info.src_frames == n and info.src_size == (128, 128)
+  assert info.src_fps == pytest.approx(30.0)
+  traj = camera.read_trajectory(files["camera"])
+  np.testing.assert_allclose(np.diff(traj.time), 1 / 30, atol=1e-6)
+  assert traj.pose.shape == (n, 7)
+  tracks = objects.read_object_csv(files["object"])
+  assert list(tracks) == ["chair"] and tracks["chair"].pose.shape == (n, 7)
+  gt = load_sequence(files["ground_truth"])  # the `egokin metrics` reader
+  assert gt["root"].shape == (n, 7) and gt["jpos"].shape == (n, 24, 3)
+  np.testing.assert_allclose(gt["root"], take["qpos"][:, :7])
+  # The camera estimate is close to, but not, the true head (VIO error).
+  err = np.linalg.norm(traj.pose[:, :3] - gt["head"][:, :3], axis=-1)
+  assert 0.0 < err.mean() < 0.3
+  # The ground truth sits on the chair: the evaluation's sanity row.
+  row = evaluation.evaluate_take(take["qpos"], take, take["obj_pose_gt"])
+  assert row["success"] is True and row["action"] == "sit"
+  assert row["mpjpe"] == 0.0 and row["penetration"] < 0.5
+
+
+def test_make_demo_clip(tmp_path):
+  files = demo.make_demo_clip(str(tmp_path), seed=1, size=32, seconds=0.3)
+  info = video_lib.video_info(files["video"])
+  assert info.src_frames == 9 and info.src_size == (32, 32)
+  with np.load(files["ground_truth"]) as z:
+    assert z["qpos"].shape == (9, 76) and str(z["object"]) == "chair"
+  got = demo.demo_take(str(tmp_path))
+  assert got["cam_pose"].shape == (9, 7) and got["obj_class"] == 0
+  assert got["action_one_hot"][:, 0].all()
+
+
+def test_write_demo_outputs(take, tmp_path):
+  short = {k: (v[:10] if isinstance(v, np.ndarray) and v.ndim else v)
+           for k, v in take.items()}
+  est = np.array(short["qpos"])
+  est[:, 1] += 0.1
+  scores = evaluation.evaluate_take(est, short, short["obj_pose"])
+  paths = demo.write_demo_outputs(
+      str(tmp_path / "out"), short, {"qpos": est, "obj_pose": short["obj_pose"],
+                                     "extra": np.arange(3)},
+      scores, demo.demo_files()["video"], size=32)
+  with np.load(paths["estimate"]) as z:
+    np.testing.assert_allclose(z["qpos"], est)
+    assert z["jpos"].shape == (10, 24, 3) and z["extra"].tolist() == [0, 1, 2]
+  # estimate.npz is an `egokin metrics` prediction file.
+  assert cli.main(["metrics", "--pred", paths["estimate"], "--gt",
+                   demo.demo_files()["ground_truth"]]) == 2  # 10 vs 120 frames
+  assert load_sequence(paths["estimate"])["root"].shape == (10, 7)
+  saved = json.loads(open(paths["metrics"]).read())
+  assert saved["root_error"] == pytest.approx(0.1, abs=1e-5)
+  info = video_lib.video_info(paths["video"])
+  assert info.src_frames == 10 and info.src_size == (96, 32)
+  html = open(paths["page"]).read()
+  assert 'src="side_by_side.mp4"' in html and "root_error" in html
+  assert 'href="estimate.npz"' in html and os.path.isfile(paths["frames"])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("egokin.estimate") is not None,
+                    reason="egokin.estimate exists")
+def test_demo_command_says_what_is_missing(tmp_path, capsys):
+  assert cli.main(["demo", "--out", str(tmp_path)]) == 2
+  err = capsys.readouterr().err
+  assert "egokin.estimate" in err and "estimate_video" in err
+  assert not os.listdir(tmp_path)
+
+
+def test_demo_command_with_an_estimator(tmp_path, capsys, monkeypatch):
+  calls = []
+
+  def estimate_video(video, camera_csv, obj, object_pose, models):
+    calls.append((video, camera_csv, obj, object_pose, models))
+    t = demo.demo_take()
+    q = np.array(t["qpos"])
+    q[:, 2] -= 0.02  # sunk 2 cm
+    return {"qpos": q[:6], "obj_pose": t["obj_pose"][:6]}
+
+  fake = types.ModuleType("egokin.estimate")
+  fake.estimate_video = estimate_video
+  monkeypatch.setitem(sys.modules, "egokin.estimate", fake)
+  short = {k: (v[:6] if isinstance(v, np.ndarray) and v.ndim else v)
+           for k, v in demo.demo_take().items()}
+  monkeypatch.setattr(demo, "demo_take", lambda directory=None: short)
+  out = tmp_path / "out"
+  assert cli.main(["demo", "--out", str(out), "--size", "32",
+                   "--video-backend", "skeleton"]) == 0
+  files = demo.demo_files()
+  assert calls == [(files["video"], files["camera"], "chair", files["object"],
+                    None)]
+  scores = json.loads((out / "metrics.json").read_text())
+  assert scores["root_error"] == pytest.approx(0.02, abs=1e-5)
+  assert scores["penetration"] > 50  # 8-16 sole contacts 15 mm too deep
+  assert video_lib.video_info(str(out / "side_by_side.mp4")).src_frames == 6
+  assert "page: " in capsys.readouterr().out
