@@ -24,7 +24,6 @@ _COMMAND_MODULES = (
     "egokin.commands.sweep",
     "egokin.commands.features",
     "egokin.commands.eval",
-    "egokin.commands.estimate",
     "egokin.commands.report",
     "egokin.commands.demo",
 )
