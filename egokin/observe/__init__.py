@@ -27,6 +27,7 @@ from egokin.observe.render import RenderBackendError
 from egokin.observe.render import RoomConfig
 from egokin.observe.render import Take
 from egokin.observe.render import build_take_scene
+from egokin.observe.render import render_frames
 from egokin.observe.render import render_take
 from egokin.observe.render import select_gl_backend
 from egokin.observe.render import takes_from_library
@@ -42,7 +43,8 @@ __all__ = [
     "estimate_head_pose",
     "estimate_object_pose", "head_velocities", "load_object_poses",
     "object_state", "parse_pose_string", "read_object_csv",
-    "read_trajectory", "read_video", "render_take", "resample_poses",
+    "read_trajectory", "read_video", "render_frames", "render_take",
+    "resample_poses",
     "select_gl_backend", "takes_from_library", "video_flow", "video_flows",
     "video_writer", "write_take_videos", "write_trajectory",
 ]
