@@ -18,6 +18,7 @@ TRAIN_HOOKS = (
     ("egokin.commands.features", "add_train_features_parser"),
     ("egokin.commands.train_uhc", "add_parser"),
     ("egokin.commands.train_kinpoly", "add_parser"),
+    ("egokin.commands.train_posereg", "add_parser"),
 )
 
 
