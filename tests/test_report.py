@@ -298,3 +298,20 @@ def test_evaluate_method_records_failures():
                                       ["t"], keep=1)
   assert rows == [{"take": "t", "error": "RuntimeError: kaput"}]
   assert kept == [] and evaluation.summarize([])["takes"] == 0
+
+
+def test_load_source_of_an_authors_pickle(tmp_path):
+  from egokin import demo
+  from egokin.motion import authors
+  take = {k: v for k, v in demo.demo_take().items() if k != "name"}
+  take = {k: (v[:8] if isinstance(v, np.ndarray) else v)
+          for k, v in take.items()}
+  take["head_vels"] = np.zeros((8, 6))  # required by the authors' layout
+  take["obj_head_relative_poses"] = np.zeros((8, 7))
+  pkl, meta = tmp_path / "data.pkl", tmp_path / "meta.json"
+  authors.write_authors_dataset(str(pkl), {"sit-01": take}, str(meta),
+                                train=[], test=["sit-01"])
+  src = runner.load_source(f"{pkl},meta={meta}")
+  assert src.label == "data" and src.data.test == ("sit-01",)
+  with pytest.raises(ValueError, match="expected PATH"):
+    runner.load_source(f"{pkl},metadata={meta}")

@@ -7,8 +7,9 @@
 
 Runs each method (`egokin.report.methods`: ground-truth, uhc-replay and
 whatever the kinematic policies and baselines register) on each split of
-each dataset (`egokin synth dataset` directories or authors' pickles;
-default: the shipped demo clip, assets/demo), and writes DIR/report.md,
+each dataset (`egokin synth dataset` directories, or authors' pickles as
+PKL,meta=META[,features=FEATURES]; default: the shipped demo clip,
+assets/demo), and writes DIR/report.md,
 DIR/report.html, DIR/results.json (every number, per take, with the
 checkpoint it came from), DIR/plots/ and DIR/videos/ (side-by-side mp4:
 input | estimate | ground truth). A method whose checkpoint is missing is
@@ -72,7 +73,8 @@ def register(subparsers) -> None:
       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--out", required=True, help="output folder")
   p.add_argument("--data", action="append", default=[], metavar="DIR",
-                 help="a dataset (repeatable; default: the demo clip)")
+                 help="a dataset directory, or PKL,meta=FILE[,features=FILE]"
+                 " (repeatable; default: the demo clip)")
   p.add_argument("--methods", default=None,
                  help="comma-separated method names (default: all)")
   p.add_argument("--splits", default="test", help="test, train or both")

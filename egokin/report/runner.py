@@ -91,10 +91,25 @@ class Source:
   manifest: dataset_lib.Manifest
 
 
-def load_source(path: str, label: str | None = None) -> Source:
-  """A dataset directory (or authors' pickle) as a report source."""
-  data, manifest = dataset_lib.load_dataset(path)
-  name = label or os.path.basename(os.path.normpath(path))
+def load_source(spec: str, label: str | None = None) -> Source:
+  """A dataset as a report source.
+
+  Args:
+    spec: a dataset directory (`egokin synth dataset`), or an authors'
+      pickle with its split file and features:
+      "PKL[,meta=META][,features=FEATURES]".
+    label: its name in the report (default: the file / folder name).
+  """
+  path, *opts = spec.split(",")
+  kwargs = {}
+  for opt in opts:
+    key, sep, value = opt.partition("=")
+    if not sep or key not in ("meta", "features"):
+      raise ValueError(f"--data {spec!r}: expected PATH[,meta=FILE]"
+                       "[,features=FILE]")
+    kwargs[key] = value
+  data, manifest = dataset_lib.load_dataset(path, **kwargs)
+  name = label or os.path.splitext(os.path.basename(os.path.normpath(path)))[0]
   return Source(safe_filename(name), data, manifest)
 
 
