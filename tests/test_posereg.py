@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from egokin import dataset, kinematics
+from egokin import config_json, dataset, kinematics
 from egokin import rotations as rot
 from egokin.model import smpl_constants as C
 from egokin.motion import authors, library, synth
@@ -158,12 +158,11 @@ def test_loss_terms_hand_computed():
 
 
 def test_config_overrides_and_errors(tmp_path):
-  c = T.apply_overrides(TINY, ["mlp_sizes=8,8", "input_noise=0.1"])
+  c = config_json.replace_from_strings(TINY, ["mlp_sizes=8,8",
+                                              "input_noise=0.1"])
   assert c.mlp_sizes == (8, 8) and c.input_noise == 0.1
-  with pytest.raises(ValueError, match=r"unknown PoseRegConfig fields \['nope'\]"):
-    T.apply_overrides(TINY, ["nope=1"])
-  with pytest.raises(ValueError, match="expected a value of type int"):
-    T.apply_overrides(TINY, ["steps=ten"])
+  with pytest.raises(ValueError, match="window must be positive"):
+    T.PoseRegConfig(window=0)
   path = tmp_path / "c.json"
   path.write_text(json.dumps({"steps": 3, "windw": 4}))
   with pytest.raises(ValueError, match=r"c.json: unknown PoseRegConfig .*windw"):

@@ -19,7 +19,10 @@ import os
 
 
 def _train(args: argparse.Namespace) -> int:
-  from egokin.train import posereg  # pylint: disable=import-outside-toplevel
+  # pylint: disable=import-outside-toplevel
+  from egokin import config_json
+  from egokin.train import posereg
+  # pylint: enable=import-outside-toplevel
   if args.config is not None:
     config = posereg.load_config(args.config)
   elif args.resume is not None:
@@ -27,7 +30,7 @@ def _train(args: argparse.Namespace) -> int:
                                               posereg.CONFIG_FILE))
   else:
     config = posereg.PoseRegConfig()
-  config = posereg.apply_overrides(config, args.set)
+  config = config_json.replace_from_strings(config, args.set)
   ev = posereg.train(config, args.data, args.out, resume=args.resume)
   print(f"step {ev['step']}: test E_mpjpe {ev['mpjpe']:.1f} mm, E_root "
         f"{ev['root_error']:.3f}, loss {ev['loss']:.4f}; run in {args.out}")

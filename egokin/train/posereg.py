@@ -38,8 +38,7 @@ import functools
 import json
 import math
 import os
-import typing
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -49,6 +48,7 @@ import optax
 import orbax.checkpoint as ocp
 import tqdm
 
+from egokin import config_json
 from egokin import dataset as dataset_lib
 from egokin import io as eio
 from egokin import kinematics, metrics
@@ -110,66 +110,12 @@ class PoseRegConfig:
     return {t: float(getattr(self, "weight_" + t)) for t in LOSS_TERMS}
 
   def to_dict(self) -> dict[str, Any]:
-    d = dataclasses.asdict(self)
-    d["mlp_sizes"] = list(self.mlp_sizes)
-    return d
-
-
-# ----------------------------------------------------------------------------
-# Config files and --set overrides (any frozen dataclass of plain fields).
-
-
-def config_from_dict(cls, d: Mapping[str, Any], where: str = "config"):
-  """`cls(**d)`, refusing keys that are not fields of `cls`."""
-  if not isinstance(d, Mapping):
-    raise eio.FileFormatError(f"{where}: expected a JSON object of "
-                              f"{cls.__name__} fields")
-  names = {f.name for f in dataclasses.fields(cls)}
-  unknown = sorted(set(d) - names)
-  if unknown:
-    raise ValueError(f"{where}: unknown {cls.__name__} fields {unknown}; "
-                     f"expected some of {sorted(names)}")
-  return cls(**d)
-
-
-def read_json(path: str) -> Any:
-  if not os.path.isfile(path):
-    raise FileNotFoundError(f"{path}: no such config file")
-  try:
-    with open(path, encoding="utf-8") as f:
-      return json.load(f)
-  except json.JSONDecodeError as e:
-    raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
-
-
-def parse_assignments(items: Iterable[str]) -> dict[str, str]:
-  """["key=value", ...] (the CLI's --set) -> {key: value text}."""
-  out = {}
-  for item in items:
-    key, sep, value = item.partition("=")
-    if not sep or not key.strip():
-      raise ValueError(f"--set {item!r}: expected key=value")
-    out[key.strip()] = value.strip()
-  return out
-
-
-def apply_overrides(config, overrides: Iterable[str]):
-  """`config` (a dataclass) with "key=value" strings applied, each value
-  parsed as its field's type; unknown keys are refused."""
-  hints = typing.get_type_hints(type(config))
-  raw = parse_assignments(overrides)
-  unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(config)})
-  if unknown:
-    raise ValueError(f"--set: unknown {type(config).__name__} fields "
-                     f"{unknown}; expected some of {sorted(hints)}")
-  parse = features_train._parse_value  # pylint: disable=protected-access
-  return dataclasses.replace(config, **{k: parse(v, hints[k], k)
-                                        for k, v in raw.items()})
+    return config_json.to_dict(self)
 
 
 def load_config(path: str) -> PoseRegConfig:
   """A PoseRegConfig from JSON (a full or partial set of fields)."""
-  return config_from_dict(PoseRegConfig, read_json(path), path)
+  return config_json.load_json(PoseRegConfig, path)
 
 
 # ----------------------------------------------------------------------------
