@@ -193,17 +193,23 @@ def test_step_needs_foot_contact_and_a_rise():
   assert evaluation.evaluate_take(q, take, away)["success"] is False
 
 
-def test_body_poses_match_jax_forward_kinematics():
+def test_body_poses_match_forward_kinematics():
+  """MuJoCo's xpos / xquat against the synthesizer's numpy FK (the twin of
+  egokin.kinematics, no jit compile)."""
+  from egokin.motion.synth import ik
   rng = np.random.default_rng(0)
   q = np.tile(kinematics.rest_qpos().astype(np.float64), (3, 1))
   q[:, 7:] = rng.uniform(-0.5, 0.5, (3, 69))
   quat = rng.normal(size=(3, 4))
   q[:, 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
   pos, rot = evaluation.body_poses(q)
-  ref_pos, ref_rot = kinematics.forward_kinematics(q.astype(np.float32))
-  np.testing.assert_allclose(pos, ref_pos, atol=1e-5)
-  sign = np.sign(np.sum(rot * np.asarray(ref_rot), -1, keepdims=True))
-  np.testing.assert_allclose(rot, sign * np.asarray(ref_rot), atol=1e-5)
+  ref_pos, ref_mat = ik.forward_kinematics(q)
+  np.testing.assert_allclose(pos, ref_pos, atol=1e-6)
+  mat = np.zeros((3, 24, 9))
+  for t in range(3):
+    for b in range(24):
+      mujoco.mju_quat2Mat(mat[t, b], rot[t, b])
+  np.testing.assert_allclose(mat.reshape(3, 24, 3, 3), ref_mat, atol=1e-6)
 
 
 def test_bad_input_names_the_key():

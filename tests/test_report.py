@@ -23,10 +23,10 @@ from egokin.report import methods, page, plots, runner, tables, videos
 FRAMES = 12
 
 
-@pytest.fixture(scope="module")
-def gl():
+def _require_gl() -> None:
+  """Skips the test without a headless GL backend (EGL / OSMesa)."""
   try:
-    return render.select_gl_backend()
+    render.select_gl_backend()
   except render.RenderBackendError as e:
     pytest.skip(f"no headless GL backend: {e}")
 
@@ -41,9 +41,10 @@ def _clips():
 
 
 @pytest.fixture(scope="module")
-def data_dir(gl, tmp_path_factory):
+def data_dir(tmp_path_factory):
   from egokin.dataset import DatasetConfig, build_dataset
   from egokin.motion import library
+  _require_gl()  # the dataset's videos are rendered
   lib = library.from_clips(_clips(), split=("test", "test"))
   out = tmp_path_factory.mktemp("data") / "tiny"
   build_dataset(lib, str(out), DatasetConfig(size=32), progress=False)
@@ -172,9 +173,9 @@ def _take():
 
 
 @pytest.mark.parametrize("backend", ["mujoco", "skeleton"])
-def test_side_by_side_video(backend, tmp_path, request):
+def test_side_by_side_video(backend, tmp_path):
   if backend == "mujoco":
-    request.getfixturevalue("gl")
+    _require_gl()
   qpos, chair = _take()
   pred = qpos.copy()
   pred[:, 0] += 0.3
@@ -315,3 +316,21 @@ def test_load_source_of_an_authors_pickle(tmp_path):
   assert src.label == "data" and src.data.test == ("sit-01",)
   with pytest.raises(ValueError, match="expected PATH"):
     runner.load_source(f"{pkl},metadata={meta}")
+
+
+def test_video_falls_back_to_skeletons_without_gl(tmp_path, monkeypatch,
+                                                  capsys):
+  def no_gl():
+    raise render.RenderBackendError("no EGL here")
+  monkeypatch.setattr(render, "select_gl_backend", no_gl)
+  videos._say_once.cache_clear()
+  qpos, _ = _take()
+  rec = videos.side_by_side_video(str(tmp_path / "v.mp4"), qpos, qpos,
+                                  size=32, max_frames=3)
+  assert rec.backend == "skeleton" and rec.frames == 3
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err == ["egokin: no headless GL backend (no EGL here); writing "
+                 "matplotlib skeleton videos instead"]
+  with pytest.raises(render.RenderBackendError):
+    videos.side_by_side_video(str(tmp_path / "w.mp4"), qpos, size=32,
+                              backend="mujoco")

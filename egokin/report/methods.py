@@ -236,6 +236,9 @@ def _uhc_replay(checkpoint: str | None) -> Method:
         f"no UHC at {path} (a folder with uhc.json and uhc.npz, or a `egokin "
         "train uhc` run directory); pass --checkpoint uhc-replay=DIR") \
         from None
+  except (ValueError, KeyError) as e:  # e.g. an older checkpoint layout
+    raise MethodUnavailable(f"cannot load the UHC at {path}: "
+                            f"{type(e).__name__}: {e}") from None
   return Method(
       "uhc-replay", functools.partial(replay.replay_take, controller),
       checkpoints=(path,), simulated=True,

@@ -130,9 +130,11 @@ def resolve_methods(names: Sequence[str] | None,
   for n in names:
     try:
       m = methods_lib.make_method(n, checkpoints.get(n))
-    except methods_lib.MethodUnavailable as e:
-      print(f"egokin report: skipping {n}: {e}", file=sys.stderr)
-      status[n] = {"status": "skipped", "reason": str(e),
+    except Exception as e:  # noqa: BLE001 - a broken method must not stop it
+      why = (str(e) if isinstance(e, methods_lib.MethodUnavailable)
+             else f"its factory failed: {type(e).__name__}: {e}")
+      print(f"egokin report: skipping {n}: {why}", file=sys.stderr)
+      status[n] = {"status": "skipped", "reason": why,
                    "checkpoints": [checkpoints[n]] if n in checkpoints else []}
       continue
     ready.append(m)
