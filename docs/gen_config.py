@@ -41,11 +41,11 @@ CONFIGS = (
     ("egokin.observe.flow", "FlowConfig",
      "Optical flow; set from `DatasetConfig` (flow_method, flow_preset)."),
     ("egokin.observe.camera", "CameraErrorConfig",
-     "The VIO error model of camera tracks; presets `none`, `vio`, "
-     "`disabled` (`DatasetConfig.camera_noise`)."),
+     "The VIO error model of camera tracks; named presets in "
+     "`CAMERA_ERROR_PRESETS` (`DatasetConfig.camera_noise`)."),
     ("egokin.observe.objects", "ObjectNoiseConfig",
-     "The detector error model of object poses; presets `none`, `detector` "
-     "(`DatasetConfig.object_noise`)."),
+     "The detector error model of object poses; named presets in "
+     "`OBJECT_NOISE_PRESETS` (`DatasetConfig.object_noise`)."),
     ("egokin.observe.render", "RoomConfig",
      "Geometry of the rendered rooms (`build_take_scene(room=...)`)."),
     ("egokin.features.train", "FeatureConfig",
@@ -192,8 +192,9 @@ def table(cls) -> str:
     if f.name in groups:
       rows.append(f"| _{_cell(groups[f.name])}_ | | | |")
     meaning = comments.get(f.name) or doc.get(f.name, "")
-    rows.append(f"| `{f.name}` | `{_cell(_type_name(hints.get(f.name, f.type)))}`"
-                f" | {_cell(_default(f))} | {_cell(meaning)} |")
+    kind = _cell(_type_name(hints.get(f.name, f.type)))
+    rows.append(f"| `{f.name}` | `{kind}` | {_cell(_default(f))} | "
+                f"{_cell(meaning)} |")
   name = cls.__name__
   return (f"<!-- BEGIN {name} -->\n" + "\n".join(rows)
           + f"\n<!-- END {name} -->")
@@ -243,7 +244,7 @@ def main(argv=None) -> int:
             file=sys.stderr)
       return 1
     return 0
-  from egokin.io import atomic_write_text  # pylint: disable=import-outside-toplevel
+  from egokin.io import atomic_write_text  # pylint: disable=C0415
   atomic_write_text(DOC, new)
   print(f"wrote {DOC}")
   return 0

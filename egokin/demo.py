@@ -4,7 +4,8 @@ Shipped clip (`assets/demo/`, made by `make_demo_clip`, see its README):
 
     ego.mp4             egocentric head-camera video, 128 x 128, 30 fps
     camera.csv          the camera trajectory a headset's VIO would give
-                        (`observe.camera.write_trajectory`: time,x,y,z,qw,qx,qy,qz)
+                        (`observe.camera.write_trajectory`:
+                        time,x,y,z,qw,qx,qy,qz)
     object.csv          the chair's pose as a detector sees it
                         (`observe.objects.read_object_csv`: time,name,x,...,qz)
     ground_truth.npz    root (T, 7), jpos (T, 24, 3) SMPL order, head (T, 7)
@@ -96,10 +97,10 @@ def make_demo_clip(out_dir: str = DEMO_DIR, seed: int = 0, size: int = 128,
                    DatasetConfig(size=size), take_seed(seed, 0))
   os.makedirs(out_dir, exist_ok=True)
   files = demo_files(out_dir)
-  tmp = render.write_take_videos(
-      render.Take("ego", take["qpos"], ("chair",), take["obj_pose_gt"][:, None]),
-      out_dir, seed=take_seed(seed, 0), width=size, height=size)
-  assert tmp["files"][0] == files["video"], tmp["files"]
+  ego = render.Take("ego", take["qpos"], ("chair",),
+                    take["obj_pose_gt"][:, None])  # -> ego.mp4
+  render.write_take_videos(ego, out_dir, seed=take_seed(seed, 0), width=size,
+                           height=size)
   camera_lib.write_trajectory(files["camera"], take["cam_pose"])
   write_object_csv(files["object"], "chair", take["obj_pose"])
   atomic_save_npz(files["ground_truth"], **motion_arrays(take["qpos"]),

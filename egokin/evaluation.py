@@ -5,7 +5,7 @@
 
 `evaluate_take` turns a predicted humanoid motion (qpos (T, 76), 30 fps) and,
 optionally, the predicted pose of the take's object into the paper's numbers
-(definitions: shared/reference/FACTS.md, "Metrics"; functions: `egokin.metrics`):
+(definitions: shared/reference/FACTS.md, "Metrics"; code: `egokin.metrics`):
 
   root_error    E_root, ||I - T_pred T_gt^-1||_F of the root (unitless)
   cam_error     E_cam, the same on the head body pose (unitless)
@@ -377,12 +377,14 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
   Returns:
     {"takes": N, <each METRIC_KEYS>: mean over the takes that have it (None
     if none), "success_rate": S_inter over the takes with a success value
-    (None if none), "interaction_takes": their number, "per_class":
+    (None if none), "interaction_takes": their number, "falls": takes
+    whose humanoid fell, "per_class":
     {action: {"takes", "success_rate"}} for each action present}.
   """
   out: dict[str, Any] = {"takes": len(rows)}
   for k in METRIC_KEYS:
     out[k] = _mean(r.get(k) for r in rows)
+  out["falls"] = sum(1 for r in rows if r.get("fell"))
   judged = [r for r in rows if r.get("success") is not None]
   out["interaction_takes"] = len(judged)
   out["success_rate"] = _mean(float(r["success"]) for r in judged)

@@ -1,4 +1,4 @@
-"""egokin in a few minutes on a CPU: scene, motion, renders, metrics, estimation.
+"""egokin in a few minutes on a CPU: scene, motion, renders, metrics, estimate.
 
     python examples/quickstart.py [--out out/quickstart]
 

@@ -229,13 +229,15 @@ def test_summarize():
       {"mpjpe": 20.0, "penetration": 3.0, "action": "sit", "success": False},
       {"mpjpe": 30.0, "penetration": 2.0, "action": "push", "success": None},
       {"mpjpe": 60.0, "penetration": 0.0, "action": None, "success": None},
-      {"mpjpe": 40.0, "penetration": 0.0, "action": "step", "success": True},
+      {"mpjpe": 40.0, "penetration": 0.0, "action": "step", "success": True,
+       "fell": False},
   ]
+  rows[1]["fell"] = True
   s = evaluation.summarize(rows)
   assert s["takes"] == 5 and s["mpjpe"] == pytest.approx(32.0)
   assert s["penetration"] == pytest.approx(1.2)
   assert s["root_error"] is None  # no row has it
-  assert s["interaction_takes"] == 3
+  assert s["interaction_takes"] == 3 and s["falls"] == 1
   assert s["success_rate"] == pytest.approx(2 / 3)
   assert s["per_class"] == {
       "sit": {"takes": 2, "success_rate": 0.5},

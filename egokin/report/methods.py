@@ -3,8 +3,9 @@
 A method turns one take's inputs into a predicted motion:
 
     method = make_method("uhc-replay", checkpoint="runs/uhc")
-    out = method.predict(inputs)   # {"qpos": (T, 76), "obj_pose": (T, 7) | None,
-                                   #  "fell": bool | None, "resets": int}
+    out = method.predict(inputs)
+    # {"qpos": (T, 76), "obj_pose": (T, 7) | None, "fell": bool | None,
+    #  "resets": int}
 
 Registering one (owners of the kinematic policies and baselines do this):
 

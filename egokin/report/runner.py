@@ -376,6 +376,6 @@ def html_page(payload: dict, out_dir: str) -> page_lib.Page:
     page.heading("Notes")
     for n in payload["notes"]:
       page.paragraph(n)
-  page.link(os.path.join(out_dir, "results.json"), "results.json (every number, per take, with "
-            "its checkpoint)")
+  page.link(os.path.join(out_dir, "results.json"),
+            "results.json (every number, per take, with its checkpoint)")
   return page

@@ -154,8 +154,9 @@ def _mujoco_frames(pred, gt, obj, pred_obj, gt_obj, ego, size, seed
 
 def _skeleton_frames(pred, gt, ego, size) -> Iterator[tuple[np.ndarray, ...]]:
   """The same panels as matplotlib stick figures (no GL needed)."""
-  from egokin import evaluation  # pylint: disable=import-outside-toplevel
-  from egokin.report.plots import pyplot  # pylint: disable=import-outside-toplevel
+  # pylint: disable=import-outside-toplevel
+  from egokin import evaluation
+  from egokin.report.plots import pyplot
   plt = pyplot()
   ref = gt if gt is not None else pred
   look = _look_at(ref)
