@@ -21,7 +21,8 @@ from pathlib import Path
 
 # Optional (module, function) pairs adding `synth` subcommands: fn(sub).
 SUBCOMMAND_HOOKS = (("egokin.commands.video", "add_video_parser"),
-                    ("egokin.commands.dataset", "add_dataset_parser"))
+                    ("egokin.commands.dataset", "add_dataset_parser"),
+                    ("egokin.commands.splits", "add_splits_parser"))
 
 
 def _parse_kinds(text: str) -> tuple[str, ...]:

@@ -18,7 +18,8 @@ aligned with the truth and drifts:
     q_est[t] = qz(theta_t) * q[t] * exp(w_t)
 
 Presets (`CAMERA_ERROR_PRESETS`): "none" returns the ground truth, "vio" a
-typical consumer VIO (order of 1-2 % drift over a walking take), "disabled"
+typical consumer VIO (order of 1-2 % drift over a walking take),
+"vio_strong" three times its errors (the real-world test split), "disabled"
 all zeros, the "no camera input" ablation (zeros are not a valid pose: they
 stand for an absent input; `head_velocities` maps them to zero velocities).
 
@@ -68,6 +69,9 @@ CAMERA_ERROR_PRESETS: dict[str, CameraErrorConfig] = {
     "none": CameraErrorConfig(),
     "vio": CameraErrorConfig(pos_drift=0.01, yaw_drift=0.004,
                              pos_noise=0.003, rot_noise=0.004),
+    # 3x "vio": a cheaper headset in a harder scene (the real-world split).
+    "vio_strong": CameraErrorConfig(pos_drift=0.03, yaw_drift=0.012,
+                                    pos_noise=0.009, rot_noise=0.012),
     "disabled": CameraErrorConfig(disabled=True),
 }
 

@@ -69,6 +69,9 @@ class ObjectNoiseConfig:
 OBJECT_NOISE_PRESETS: dict[str, ObjectNoiseConfig] = {
     "none": ObjectNoiseConfig(),
     "detector": ObjectNoiseConfig(pos_std=0.03, yaw_std=0.05, dropout=0.05),
+    # The real-world split: ~3x the error, 3x the missed frames.
+    "detector_strong": ObjectNoiseConfig(pos_std=0.08, yaw_std=0.15,
+                                         dropout=0.15),
 }
 
 
