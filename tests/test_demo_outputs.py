@@ -1,6 +1,5 @@
 """The demo: the shipped clip's files agree, the outputs, `egokin demo`."""
 
-import importlib.util
 import json
 import os
 import sys
@@ -82,9 +81,8 @@ def test_write_demo_outputs(take, tmp_path):
   assert 'href="estimate.npz"' in html and os.path.isfile(paths["frames"])
 
 
-@pytest.mark.skipif(importlib.util.find_spec("egokin.estimate") is not None,
-                    reason="egokin.estimate exists")
-def test_demo_command_says_what_is_missing(tmp_path, capsys):
+def test_demo_command_says_what_is_missing(tmp_path, capsys, monkeypatch):
+  monkeypatch.setitem(sys.modules, "egokin.estimate", None)  # import fails
   assert cli.main(["demo", "--out", str(tmp_path)]) == 2
   err = capsys.readouterr().err
   assert "egokin.estimate" in err and "estimate_video" in err
