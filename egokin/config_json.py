@@ -7,6 +7,8 @@ tuples of int / float, `X | None` of those, or another such dataclass
     d = to_dict(cfg)                      # JSON-ready (tuples -> lists)
     cfg = from_dict(Config, d, "run.json")  # type-checked, unknown keys refused
     cfg = replace_from_strings(cfg, ["batch_size=8", "policy.step_gru=64"])
+
+`JsonConfig` gives a config class `to_dict` / `from_dict` methods.
 """
 
 from __future__ import annotations
@@ -109,6 +111,17 @@ def from_dict(cls, d: Mapping[str, Any], where: str = "config"):
                 for k, v in d.items()})
 
 
+class JsonConfig:
+  """Mixin for frozen dataclass configs: `to_dict()` and `from_dict(d)`."""
+
+  def to_dict(self) -> dict[str, Any]:
+    return to_dict(self)
+
+  @classmethod
+  def from_dict(cls, d: Mapping[str, Any], where: str = "config"):
+    return from_dict(cls, d, where)
+
+
 def _parse(where: str, raw: str, tp):
   """Parses a command-line string for a field of type `tp`."""
   inner, opt = _optional(tp)
@@ -158,8 +171,9 @@ def _replace_one(cfg, path: list[str], raw: str, item: str):
   current = getattr(cfg, name)
   if dataclasses.is_dataclass(current):
     if len(path) == 1:
+      first = dataclasses.fields(current)[0].name
       raise ValueError(f"--set {item!r}: {name!r} is a section; set one of "
-                       f"its keys, e.g. {name}.{dataclasses.fields(current)[0].name}=...")
+                       f"its keys, e.g. {name}.{first}=...")
     value = _replace_one(current, path[1:], raw, item)
   else:
     if len(path) > 1:

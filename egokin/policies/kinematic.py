@@ -45,7 +45,7 @@ Params = Any
 
 
 @dataclasses.dataclass(frozen=True)
-class KinPolicyConfig:
+class KinPolicyConfig(config_json.JsonConfig):
   """Sizes and input flags of the kinematic policy (FACTS defaults)."""
 
   feature_dim: int = 512  # D of phi_t (the flow CNN's embedding)
@@ -75,14 +75,6 @@ class KinPolicyConfig:
                        f"{sorted(ACTIVATIONS)}, got {self.activation!r}")
     if not self.dt > 0:
       raise ValueError(f"KinPolicyConfig.dt must be > 0, got {self.dt}")
-
-  def to_dict(self) -> dict:
-    return config_json.to_dict(self)
-
-  @classmethod
-  def from_dict(cls, d: Mapping[str, Any], where: str = "config"
-                ) -> "KinPolicyConfig":
-    return config_json.from_dict(cls, d, where)
 
 
 class StepNet(nn.Module):

@@ -1,0 +1,70 @@
+"""`egokin train kinpoly`: the kinematic policy, one stage at a time.
+
+    egokin train kinpoly --stage sl --data DIR [--config FILE]
+                         [--set key=value ...] --out RUN [--resume RUN]
+
+`--stage sl` is the supervised training of Alg. 1
+(`egokin.train.kinpoly_sl`): --data is a dataset directory (or an authors'
+pickle), --config a `KinSLConfig` JSON (experiments/kinpoly_sl_*.json;
+default the FACTS settings, or the resumed run's config), --set overrides
+one field (`policy.step_gru=256` for the model). RUN gets config.json,
+ckpt_<step>/, tb/, metrics.jsonl and, with held-out takes, eval.json.
+
+Stages are the entries of `STAGES` (name -> function(args) -> exit code);
+`dyna` (dynamics-regulated training, Alg. 2) is not available yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def _train_sl(args: argparse.Namespace) -> int:
+  # pylint: disable=import-outside-toplevel
+  from egokin.train import kinpoly_sl
+  # pylint: enable=import-outside-toplevel
+  config = args.config
+  if config is None and args.resume is not None:
+    config = os.path.join(args.resume, kinpoly_sl.CONFIG_FILE)
+  cfg = kinpoly_sl.load_config(config, args.set)
+  _, history = kinpoly_sl.train_sl(args.data, cfg, args.out,
+                                   resume=args.resume)
+  if history:
+    step, m = history[-1]
+    shown = [k for k in ("loss", "sl/root_pos", "sl/body_pos",
+                         "eval/mpjpe_mm") if k in m]
+    print(f"step {step}: " + ", ".join(f"{k}={m[k]:.4g}" for k in shown))
+  print(f"checkpoints in {args.out}")
+  return 0
+
+
+def _not_available(args: argparse.Namespace) -> int:
+  print(f"egokin train kinpoly: --stage {args.stage} is not available yet",
+        file=sys.stderr)
+  return 2
+
+
+# Stage name -> function(args) -> exit code.
+STAGES = {"sl": _train_sl, "dyna": _not_available}
+
+
+def _run(args: argparse.Namespace) -> int:
+  return STAGES[args.stage](args)
+
+
+def add_parser(train_sub) -> None:
+  p = train_sub.add_parser("kinpoly", help="train the kinematic policy")
+  p.add_argument("--stage", choices=sorted(STAGES), default="sl",
+                 help="sl: supervised (Alg. 1); dyna: dynamics-regulated")
+  p.add_argument("--data", required=True,
+                 help="dataset directory (egokin synth dataset) or pickle")
+  p.add_argument("--config", help="KinSLConfig JSON (experiments/"
+                 "kinpoly_sl_*.json)")
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                 help="override, e.g. batch_size=8 or policy.step_gru=256")
+  p.add_argument("--out", required=True, help="run directory")
+  p.add_argument("--resume", help="continue from the newest checkpoint in "
+                 "RUN (may be --out)")
+  p.set_defaults(func=_run)
