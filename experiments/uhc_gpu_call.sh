@@ -7,10 +7,12 @@
 # checkpoint in RUN if there is one (SIGINT at the deadline: the loop writes a
 # checkpoint and exits), then, with PACK set, writes RUN (newest checkpoint,
 # logs, configs) as PACK/uhc_run.tgz.part-aa, -ab, ... (15 MB pieces, the
-# device tool's file limit). Unpack with
+# device tool's file limit), PACK/uhc_asset/ (`egokin export uhc`) and
+# PACK/eval_mjx.json (`egokin eval uhc --backend mjx` on the test split). Unpack with
 #   cat uhc_run.tgz.part-* | tar xzf - -C DIR
 # The device calls that trained the shipped controller are listed in docs/UHC.md.
 set -euo pipefail
+export EGOKIN_CACHE=${EGOKIN_CACHE:-/tmp/egokin_cache}  # motions synthesized once
 RUN=${RUN:-runs/uhc}
 BUDGET=${BUDGET:-480}
 CONFIG=${CONFIG:-experiments/uhc_h100.json}
@@ -20,6 +22,11 @@ status=0
 timeout -s INT -k 90 "$BUDGET" python3 -m egokin.cli "${args[@]}" || status=$?
 if [ "$status" -ne 0 ] && [ "$status" -ne 124 ]; then exit "$status"; fi
 if [ -n "${PACK:-}" ]; then
+  # The controller alone (a few MB: what assets/uhc ships) and a quick MJX
+  # evaluation on the test split (EVAL_S seconds at most).
+  python3 -m egokin.cli export uhc --run "$RUN" --out "$PACK/uhc_asset"
+  timeout "${EVAL_S:-120}" python3 -m egokin.cli eval uhc --checkpoint "$RUN" \
+    --split test --backend mjx --json "$PACK/eval_mjx.json" || true
   tar czf - -C "$(dirname "$RUN")" "$(basename "$RUN")" \
     | split -b 15m - "$PACK/uhc_run.tgz.part-"
   ls -la "$PACK"

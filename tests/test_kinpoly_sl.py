@@ -369,8 +369,9 @@ def test_cli(takes, tmp_path, capsys):
   assert [r["step"] for r in rows] == [1, 2]
   assert config_json.load_json(sl.KinSLConfig, os.path.join(
       out, "config.json")).steps == 2
-  rc = cli.main(["train", "kinpoly", "--stage", "sl", "--data", path,
-                 "--set", "steps=3", "--out", out, "--resume", out])
+  with pytest.warns(UserWarning, match=r"changed config: \['steps'\]"):
+    rc = cli.main(["train", "kinpoly", "--stage", "sl", "--data", path,
+                   "--set", "steps=3", "--out", out, "--resume", out])
   assert rc == 0
   assert [json.loads(r)["step"] for r in open(
       os.path.join(out, "metrics.jsonl"))] == [1, 2, 3]

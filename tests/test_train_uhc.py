@@ -80,3 +80,19 @@ def test_eval_backends_agree_over_parity_horizon(trained_run):
   a, b = q_mjx[0], q_c
   b[:, 3:7] *= np.sign(np.sum(a[:, 3:7] * b[:, 3:7], -1, keepdims=True))
   assert np.abs(a - b).max() <= 5e-3
+
+
+def test_synthesized_motions_are_cached_under_egokin_cache(tmp_path,
+                                                            monkeypatch):
+  from egokin.train.uhc import load_motions
+  spec = {"synth": {"n": 2, "seed": 5, "kinds": ["walk"], "min_seconds": 1,
+                    "max_seconds": 1}}
+  monkeypatch.setenv("EGOKIN_CACHE", str(tmp_path))
+  first = load_motions(spec)
+  files = list(tmp_path.glob("synth-*.npz"))
+  assert len(files) == 1
+  second = load_motions(spec)  # read back from the cache
+  np.testing.assert_array_equal(first.qpos, second.qpos)
+  assert first.names == second.names and first.split == second.split
+  load_motions({"synth": dict(spec["synth"], seed=6)})
+  assert len(list(tmp_path.glob("synth-*.npz"))) == 2

@@ -8,6 +8,9 @@ def _eval_uhc(args) -> int:
   from egokin.motion import library as library_lib
   from egokin.train import uhc_eval
   lib = library_lib.load(args.motions) if args.motions else None
+  if args.checkpoint is None:
+    from egokin.policies.uhc import DEFAULT_DIR
+    args.checkpoint = DEFAULT_DIR
   policy = uhc_eval.load_policy(args.checkpoint, lib, args.split)
   result = uhc_eval.evaluate(policy, args.backend)
   result.update(checkpoint=args.checkpoint, split=args.split)
@@ -29,8 +32,9 @@ def register(subparsers) -> None:
   sub = p.add_subparsers(dest="eval_command", metavar="STAGE")
   sub.required = True
   u = sub.add_parser("uhc", help="evaluate a humanoid controller run")
-  u.add_argument("--checkpoint", required=True,
-                 help="run directory of `egokin train uhc`")
+  u.add_argument("--checkpoint", default=None,
+                 help="run directory of `egokin train uhc`, or a shipped "
+                 "controller directory (default: assets/uhc)")
   u.add_argument("--split", default="test", choices=["train", "test"])
   u.add_argument("--backend", default="mjx", choices=["mjx", "mujoco"])
   u.add_argument("--motions", help="motion library (default: the run's)")

@@ -104,10 +104,14 @@ def _take_arrays(where: str, take: Mapping[str, Any], camera_key: str,
                  feature_dim: int | None,
                  features: np.ndarray | None) -> dict[str, np.ndarray]:
   """One take's arrays, checked (feature_dim None: no features)."""
-  keys = ["qpos", "qvel", camera_key, "obj_pose", "action_one_hot"]
-  if feature_dim is not None and features is None:
-    keys.append(authors.FEATURES_KEY)
-  eio.require_keys(where, take, keys)
+  eio.require_keys(where, take, ["qpos", "qvel", camera_key, "obj_pose",
+                                 "action_one_hot"])
+  if feature_dim is not None and features is None and \
+      authors.FEATURES_KEY not in take:
+    raise eio.FileFormatError(
+        f"{where}: missing key {authors.FEATURES_KEY!r} (image features: "
+        "extract them with `egokin features --dataset DIR`, or train without "
+        "them: --set policy.use_features=false)")
   dims: dict[str, int] = {}
   get = lambda k: np.asarray(take[k])
   eio.check_array(where, "qpos", get("qpos"), ("T", QPOS), dims=dims)
@@ -140,7 +144,9 @@ def _take_arrays(where: str, take: Mapping[str, Any], camera_key: str,
   return out
 
 
-def _open(source) -> tuple[authors.AuthorsDataset, str]:
+def open_dataset(source) -> tuple[authors.AuthorsDataset, str]:
+  """(dataset, name for errors) of a dataset directory, an authors' pickle
+  path or an `AuthorsDataset` (named "<dataset>")."""
   if isinstance(source, authors.AuthorsDataset):
     return source, "<dataset>"
   from egokin import dataset as dataset_lib  # pylint: disable=import-outside-toplevel
@@ -154,8 +160,8 @@ def _open(source) -> tuple[authors.AuthorsDataset, str]:
 def load_kin_data(source, names: Sequence[str] | None = None, *,
                   camera_key: str = "cam_pose",
                   feature_dim: int | None = authors.FEATURE_DIM,
-                  features: Mapping[str, np.ndarray] | None = None
-                  ) -> KinData:
+                  features: Mapping[str, np.ndarray] | None = None,
+                  source_name: str | None = None) -> KinData:
   """The frames of takes `names` (default all) of a dataset.
 
   Args:
@@ -167,12 +173,14 @@ def load_kin_data(source, names: Sequence[str] | None = None, *,
     feature_dim: D of the image features; None loads none (the policy
       then must have use_features=False).
     features: {take: (T, D)} features to use instead of `of_features`.
+    source_name: what errors call the source (default its path).
 
   Raises:
     FileFormatError (a ValueError) naming file, take, key and shape; KeyError
     for a take name that is not in the dataset.
   """
-  ds, where = _open(source)
+  ds, where = open_dataset(source)
+  where = where if source_name is None else source_name
   names = tuple(ds.takes) if names is None else tuple(names)
   if not names:
     raise ValueError(f"{where}: no takes to load")

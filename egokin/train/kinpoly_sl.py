@@ -58,7 +58,6 @@ from egokin import io as eio
 from egokin import kinematics
 from egokin import rotations as rot
 from egokin.model import smpl_constants as C
-from egokin.motion import authors
 from egokin.policies import agent_centric as ac
 from egokin.policies import kinematic as kin
 from egokin.train import kinpoly_data as kd
@@ -501,11 +500,9 @@ def load_train_test(dataset, cfg: KinSLConfig
   trains; the test split (if any) is held out."""
   if isinstance(dataset, kd.KinData):
     return dataset, None
-  if not isinstance(dataset, authors.AuthorsDataset):
-    from egokin import dataset as dataset_lib  # pylint: disable=import-outside-toplevel
-    dataset, _ = dataset_lib.load_dataset(dataset)
+  dataset, name = kd.open_dataset(dataset)
   fdim = cfg.policy.feature_dim if cfg.policy.use_features else None
-  load = functools.partial(kd.load_kin_data, dataset,
+  load = functools.partial(kd.load_kin_data, dataset, source_name=name,
                            camera_key=cfg.camera_key, feature_dim=fdim)
   train = load(dataset.train or None)
   return train, (load(dataset.test) if dataset.test else None)

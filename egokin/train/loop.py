@@ -58,12 +58,13 @@ def _to_host(metrics: dict) -> dict[str, float]:
   return {k: float(v) for k, v in jax.device_get(metrics).items()}
 
 
-def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
+def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None):
   # Fresh and restored states are both committed to one device: orbax
   # restores committed arrays, and jit compiles committed and uncommitted
   # inputs separately.
   device = jax.local_devices()[0]
-  fresh = make_train_state(jax.random.PRNGKey(cfg.seed), env, cfg)
+  fresh = (make_state() if make_state is not None
+           else make_train_state(jax.random.PRNGKey(cfg.seed), env, cfg))
   if not resume:
     if ckpt.latest_step() is not None:
       raise FileExistsError(
@@ -86,7 +87,8 @@ def _initial_state(env, cfg: PPOConfig, out_dir: str, resume, ckpt):
 
 def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
           progress_fn: ProgressFn | None = None,
-          train_step: Callable | None = None
+          train_step: Callable | None = None,
+          make_state: Callable[[], object] | None = None,
           ) -> tuple[TrainState, list[tuple[int, dict]]]:
   """Trains until cfg.total_iterations iterations are done.
 
@@ -104,6 +106,11 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
       host floats. Default: `DefaultProgress`.
     train_step: a prebuilt `make_train_step(env, cfg)` (to share one
       compilation between runs); built here when None.
+    make_state: builds the fresh state (also the template a checkpoint is
+      restored into) for trainers other than the UHC's PPO (e.g.
+      `egokin.train.kinpoly_dyna`); default `make_train_state(key, env,
+      cfg)`. Such a cfg needs total_iterations, checkpoint_every,
+      keep_checkpoints, eval_every, seed and to_dict().
   Returns:
     (final TrainState, [(iteration, metrics), ...] of the iterations run
     here). A SIGINT / SIGTERM stops after the current iteration with a
@@ -113,7 +120,7 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
   ckpt = Checkpointer(out_dir, cfg.keep_checkpoints, env)
   own_progress = progress_fn is None
   try:
-    ts = _initial_state(env, cfg, out_dir, resume, ckpt)
+    ts = _initial_state(env, cfg, out_dir, resume, ckpt, make_state)
     atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
     step = train_step if train_step is not None else make_train_step(env, cfg)
     evaluate = make_eval(env, cfg) if cfg.eval_every else None

@@ -17,6 +17,7 @@ type-checked; unknown keys are refused.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 
@@ -93,13 +94,30 @@ def make_env_config(env: dict) -> ImitationConfig:
 
 
 def load_motions(spec: dict):
+  """The run's motion library: a saved one, or synthesized (deterministic).
+
+  With the environment variable EGOKIN_CACHE set to a directory, synthesized
+  libraries are kept there (`synth-<hash of the spec>.npz`), so evaluating
+  or exporting a run does not synthesize its motions again.
+  """
   if "path" in spec:
     return library_lib.load(spec["path"])
   if "synth" in spec:
     s = dict(spec["synth"])
     if "kinds" in s:
       s["kinds"] = tuple(s["kinds"])
-    return synthesize_library(**s)
+    cache = os.environ.get("EGOKIN_CACHE")
+    if not cache:
+      return synthesize_library(**s)
+    key = hashlib.sha1(json.dumps(spec["synth"], sort_keys=True).encode()
+                       ).hexdigest()[:16]
+    path = os.path.join(cache, f"synth-{key}.npz")
+    if os.path.isfile(path):
+      return library_lib.load(path)
+    lib = synthesize_library(**s)
+    os.makedirs(cache, exist_ok=True)
+    library_lib.save(lib, path)
+    return lib
   raise ValueError("motions: expected {'path': LIB.npz} or {'synth': {...}}")
 
 

@@ -65,8 +65,44 @@ def restore_run(run_dir: str, library=None, scene=None):
   return restored[0], cfg
 
 
+def _load_shipped(path: str, library, split: str) -> Policy:
+  """A controller saved by `egokin.policies.uhc.save_uhc` (e.g. assets/uhc),
+  on the motions of the run it was exported from (or `library`)."""
+  import json  # pylint: disable=import-outside-toplevel
+  from egokin.policies import uhc as uhc_lib  # pylint: disable=import-outside-toplevel
+  from egokin.train.normalize import normalize  # pylint: disable=import-outside-toplevel
+  uhc = uhc_lib.load_uhc(path)
+  prov = json.loads(uhc.provenance.get("provenance", "{}"))
+  if "run" not in prov and library is None:
+    raise ValueError(f"{path}/uhc.json: key 'info.provenance' names no run "
+                     "config; pass the motion library (--motions)")
+  cfg = uhc_run.load_run_config(None)
+  if "run" in prov:
+    run = prov["run"]
+    cfg = uhc_run.RunConfig(motions=run["motions"], env=run["env"],
+                            ppo=cfg.ppo.from_dict(run["ppo"]))
+  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
+  idx = lib.indices(split)
+  if idx.size == 0:
+    raise ValueError(f"{path}: the motion library has no '{split}' clips")
+  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
+                                max_episode_steps=lib.max_len + 1)
+  env = ImitationEnv(lib.subset(idx), env_cfg)
+
+  def act(obs):
+    if uhc.normalize_observations:
+      obs = normalize(uhc.normaliser, obs, uhc.obs_clip)
+    return uhc.module.apply(uhc.params, obs)
+  return Policy(env=env, act=jax.jit(act),
+                iteration=int(prov.get("iteration", -1)))
+
+
 def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
-  """Restores the newest checkpoint of a `egokin train uhc` run directory."""
+  """Restores the newest checkpoint of a `egokin train uhc` run directory,
+  or a shipped controller directory (uhc.json + uhc.npz)."""
+  if not os.path.isfile(os.path.join(run_dir, "run.json")) and \
+      os.path.isfile(os.path.join(run_dir, "uhc.json")):
+    return _load_shipped(run_dir, library, split)
   cfg = _run_config(run_dir)
   lib = library if library is not None else uhc_run.load_motions(cfg.motions)
   idx = lib.indices(split)

@@ -1,0 +1,44 @@
+"""`egokin export uhc`: a training run's controller as a small shipped asset.
+
+    egokin export uhc --run RUN [--out assets/uhc] [--eval EVAL.json]
+
+Writes OUT/uhc.npz (policy weights and observation statistics, float32)
+and OUT/uhc.json (sizes, action mapping, and provenance: the run's config
+and iteration, and the evaluation summary if given), which
+`egokin.policies.uhc.load_uhc`, `egokin eval uhc --checkpoint OUT` and the
+later stages read.
+"""
+
+from __future__ import annotations
+
+
+def _export_uhc(args) -> int:
+  import json
+  import os
+
+  from egokin.policies import uhc as uhc_lib
+  out = args.out or uhc_lib.DEFAULT_DIR
+  uhc = uhc_lib.from_run(args.run)
+  extra = {}
+  if args.eval:
+    with open(args.eval) as f:
+      result = json.load(f)
+    extra["eval"] = {k: result.get(k) for k in ("backend", "split",
+                                                 "iteration", "summary")}
+  uhc_lib.save_uhc(out, uhc, extra=extra)
+  size = sum(os.path.getsize(os.path.join(out, f))
+             for f in ("uhc.npz", "uhc.json"))
+  print(f"egokin export uhc: {args.run} -> {out} ({size / 1e6:.1f} MB)")
+  return 0
+
+
+def register(subparsers) -> None:
+  p = subparsers.add_parser("export", help="export a trained stage as an "
+                            "asset")
+  sub = p.add_subparsers(dest="export_command", metavar="STAGE")
+  sub.required = True
+  u = sub.add_parser("uhc", help="a UHC run's controller")
+  u.add_argument("--run", required=True, help="`egokin train uhc` run dir")
+  u.add_argument("--out", help="directory (default: assets/uhc)")
+  u.add_argument("--eval", help="`egokin eval uhc --json` result to record")
+  u.set_defaults(func=_export_uhc)
