@@ -259,3 +259,20 @@ def test_chunk_ends():
   assert T.chunk_ends(0, c) == [20, 30, 50]
   assert T.chunk_ends(30, c) == [50]
   assert T.chunk_ends(50, c) == []
+
+
+def test_report_method(cli_run, data_dir):
+  from egokin.report import methods
+  ds, _ = dataset.load_dataset(data_dir)
+  take = ds.takes["walk-02"]
+  method = methods.make_method("posereg", checkpoint=cli_run)
+  assert not method.simulated and method.checkpoints == (cli_run,)
+  inputs = methods.TakeInputs("walk-02", take, take["of_features"])
+  out = methods.check_prediction("posereg", inputs, method.predict(inputs))
+  params, config = T.load_posereg(cli_run)
+  np.testing.assert_allclose(out["qpos"], T.predict_posereg(params, config, {
+      "features": take["of_features"], "cam_pose": take["cam_pose"]}),
+                             atol=1e-6)
+  assert out["resets"] == 0 and out["fell"] is None
+  with pytest.raises(methods.MethodUnavailable, match="no posereg run"):
+    methods.make_method("posereg", checkpoint=str(data_dir) + "/nope")

@@ -19,6 +19,7 @@ TRAIN_HOOKS = (
     ("egokin.commands.train_uhc", "add_parser"),
     ("egokin.commands.train_kinpoly", "add_parser"),
     ("egokin.commands.train_posereg", "add_parser"),
+    ("egokin.commands.train_egopose", "add_parser"),
 )
 
 

@@ -37,6 +37,17 @@ def _train(args: argparse.Namespace) -> int:
   return 0
 
 
+def add_run_arguments(p: argparse.ArgumentParser, config_help: str,
+                      set_metavar: str = "KEY=VALUE") -> None:
+  """--config, --set (repeatable), --out and --resume of a training run."""
+  p.add_argument("--config", default=None, help=config_help)
+  p.add_argument("--set", action="append", default=[], metavar=set_metavar,
+                 help="override a config field (repeatable)")
+  p.add_argument("--out", required=True, help="run directory")
+  p.add_argument("--resume", default=None, metavar="RUN",
+                 help="continue from this run's latest checkpoint")
+
+
 def add_parser(train_subparsers) -> argparse.ArgumentParser:
   """Adds `posereg` to the `egokin train` subparsers."""
   p = train_subparsers.add_parser(
@@ -44,11 +55,6 @@ def add_parser(train_subparsers) -> argparse.ArgumentParser:
       formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--data", required=True,
                  help="dataset directory with features")
-  p.add_argument("--config", default=None, help="PoseRegConfig JSON")
-  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                 help="override a config field (repeatable)")
-  p.add_argument("--out", required=True, help="run directory")
-  p.add_argument("--resume", default=None, metavar="RUN",
-                 help="continue from this run's latest checkpoint")
+  add_run_arguments(p, "PoseRegConfig JSON")
   p.set_defaults(func=_train)
   return p
