@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 
 import jax
 import jax.numpy as jnp
@@ -206,8 +207,10 @@ def test_cli_training_loss_falls(cli_run):
 
 def test_resume_equals_uninterrupted(cli_run, data_dir, tmp_path):
   half = str(tmp_path / "half")
-  T.train(dataclasses.replace(TINY, steps=40), data_dir, half,
-          progress=False)
+  # SIGINT after the first chunk: a checkpoint at step 20, then a clean stop.
+  ev = T.train(TINY, data_dir, half, progress=False,
+               log_fn=lambda step, _: os.kill(os.getpid(), signal.SIGINT))
+  assert ev["step"] == 20 and T.features_train.latest_step(half) == 20
   with pytest.raises(ValueError, match="--resume"):
     T.train(TINY, data_dir, half, progress=False)
   ev = T.train(TINY, data_dir, half, resume=half, progress=False)

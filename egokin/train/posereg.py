@@ -20,7 +20,8 @@ Default weights follow the Kin_poly supervised loss (FACTS: root 50, joints
 Training. `make_train_chunk` jits `n` Adam steps as one `lax.scan` over
 device-resident data; step s draws its batch with `fold_in(key, s)` and the
 learning rate is constant, so a run stopped after k steps and resumed takes
-exactly the steps of an uninterrupted run. The host loop logs tqdm,
+exactly the steps of an uninterrupted run. SIGINT / SIGTERM stop the run
+after the current chunk with a checkpoint. The host loop logs tqdm,
 TensorBoard (`train/<term>`, `eval/<metric>`) and RUN/metrics.jsonl, saves
 orbax checkpoints under RUN/checkpoints/<step>/ with RUN/config.json, and
 evaluates on the test split: the loss terms and E_root, E_mpjpe, global
@@ -57,6 +58,7 @@ from egokin.features import train as features_train
 from egokin.model import smpl_constants as C
 from egokin.motion.clip import bucket_size
 from egokin.policies import posereg as P
+from egokin.train.checkpoint import StopRequest
 
 CONFIG_FILE = "config.json"
 EVAL_FILE = "eval.json"
@@ -592,18 +594,24 @@ def train_on_takes(config: PoseRegConfig, train_takes: Sequence[Take],
   step = int(state["step"])
   logger = _Progress(out_dir, config.steps, step, progress)
   try:
-    for end in chunk_ends(step, config):
-      state, terms = chunk(state, key, end - step)
-      values = {f"train/{k}": float(jnp.mean(v)) for k, v in terms.items()}
-      if end % config.checkpoint_every == 0 or end == config.steps:
-        save_checkpoint(out_dir, config, state, stats)
-        if end < config.steps:  # the last evaluation follows the loop
-          values.update(_eval_scalars(evaluate(
-              model_params(state["params"], stats), config, test_takes)))
-      logger.log(end, values, advance=end - step)
-      if log_fn is not None:
-        log_fn(end, values)
-      step = end
+    with StopRequest() as stop:
+      for end in chunk_ends(step, config):
+        state, terms = chunk(state, key, end - step)
+        values = {f"train/{k}": float(jnp.mean(v)) for k, v in terms.items()}
+        saved = end % config.checkpoint_every == 0 or end == config.steps
+        if saved:
+          save_checkpoint(out_dir, config, state, stats)
+          if end < config.steps:  # the final evaluation follows the loop
+            values.update(_eval_scalars(evaluate(
+                model_params(state["params"], stats), config, test_takes)))
+        logger.log(end, values, advance=end - step)
+        if log_fn is not None:
+          log_fn(end, values)
+        step = end
+        if stop.requested:
+          if not saved:
+            save_checkpoint(out_dir, config, state, stats)
+          break
     ev = evaluate(model_params(state["params"], stats), config, test_takes)
     ev["step"] = step
     ev["train_takes"] = [t.name for t in train_takes]
