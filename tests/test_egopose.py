@@ -165,7 +165,7 @@ def test_env_observation_and_action_mapping(small_env):
                  scene=env.scene)
 
 
-def test_run_configs_and_overrides():
+def test_run_configs_and_overrides(tmp_path):
   smoke = T.load_run_config(os.path.join(EXPERIMENTS,
                                          "egopose_cpu_smoke.json"))
   h100 = T.load_run_config(os.path.join(EXPERIMENTS, "egopose_h100.json"))
@@ -179,6 +179,16 @@ def test_run_configs_and_overrides():
   assert (cfg.data.context, cfg.ppo.num_envs, cfg.env.fall_distance,
           cfg.failsafe.min_head_height) == ("features", 8, 0.4, 0.2)
   assert cfg.env.imitation_config().standing_start_prob == 0.0
+  partial = tmp_path / "partial.json"
+  partial.write_text(json.dumps({"ppo": {"num_envs": 8}, "env": {
+      "objects": ["chair"]}}))
+  cfg = T.load_run_config(str(partial))
+  assert cfg.ppo.num_envs == 8 and cfg.env.objects == ("chair",)
+  assert cfg.ppo.policy_hidden_sizes == (300, 200)  # EgoPose's, kept
+  assert cfg.ppo.activation == "relu"
+  partial.write_text(json.dumps({"ppo": {"num_env": 8}}))
+  with pytest.raises(ValueError, match="partial.json.*num_env"):
+    T.load_run_config(str(partial))
   with pytest.raises(ValueError, match="unknown EgoPoseConfig key"):
     T.load_run_config(None, ["env.fall_distanse=0.4"])
   with pytest.raises(ValueError, match="context must be one of"):

@@ -100,11 +100,31 @@ class EgoPoseRunConfig:
     return config_json.to_dict(self)
 
 
+def _merged(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict:
+  """`base` with `update` written over it, nested dicts merged."""
+  out = dict(base)
+  for k, v in update.items():
+    nested = isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
+    out[k] = _merged(out[k], v) if nested else v
+  return out
+
+
 def load_run_config(path: str | None, overrides: Sequence[str] = ()
                     ) -> EgoPoseRunConfig:
-  """A run config from JSON (or the defaults) with `section.key=value`."""
-  cfg = (EgoPoseRunConfig() if path is None
-         else config_json.load_json(EgoPoseRunConfig, path))
+  """A run config from JSON (or the defaults) with `section.key=value`.
+
+  The file is read over `EgoPoseRunConfig()`, so a section that sets a few
+  fields keeps EgoPose's other defaults (e.g. "ppo" keeps the [300, 200]
+  ReLU networks, not `PPOConfig`'s own defaults); unknown keys are refused.
+  """
+  cfg = EgoPoseRunConfig()
+  if path is not None:
+    raw = _read_json(path)
+    if not isinstance(raw, Mapping):
+      raise eio.FileFormatError(f"{path}: expected a JSON object with "
+                                "sections data, env, ppo, failsafe")
+    cfg = config_json.from_dict(EgoPoseRunConfig,
+                                _merged(config_json.to_dict(cfg), raw), path)
   return config_json.replace_from_strings(cfg, overrides)
 
 
@@ -232,12 +252,14 @@ class EgoPoseModel:
   scene: Scene  # the training scene (config.env objects and physics)
 
 
-def _read_json(path: str) -> dict[str, Any]:
+def _read_json(path: str) -> Any:
   if not os.path.isfile(path):
-    raise FileNotFoundError(f"{path}: no such file (not an `egokin train "
-                            "egopose` run directory?)")
-  with open(path, encoding="utf-8") as f:
-    return json.load(f)
+    raise FileNotFoundError(f"{path}: no such file")
+  try:
+    with open(path, encoding="utf-8") as f:
+      return json.load(f)
+  except json.JSONDecodeError as e:
+    raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
 
 
 def restore_params(run_dir: str) -> tuple[Any, RunningStats, int]:
@@ -262,8 +284,7 @@ def restore_params(run_dir: str) -> tuple[Any, RunningStats, int]:
 
 def load_egopose(run_dir: str) -> EgoPoseModel:
   """A trained EgoPose run (its PoseReg run from run.json's data.posereg)."""
-  cfg = config_json.load_json(EgoPoseRunConfig,
-                              os.path.join(run_dir, RUN_FILE))
+  cfg = load_run_config(os.path.join(run_dir, RUN_FILE))
   info = _read_json(os.path.join(run_dir, INFO_FILE))
   params, normaliser, step = restore_params(run_dir)
   policy = policy_lib.make_policy(params, normaliser,
