@@ -24,6 +24,8 @@ _COMMAND_MODULES = (
     "egokin.commands.sweep",
     "egokin.commands.features",
     "egokin.commands.eval",
+    "egokin.commands.estimate",
+    "egokin.commands.export",
     "egokin.commands.report",
     "egokin.commands.demo",
 )

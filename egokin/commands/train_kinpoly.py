@@ -11,7 +11,10 @@ one field (`policy.step_gru=256` for the model). RUN gets config.json,
 ckpt_<step>/, tb/, metrics.jsonl and, with held-out takes, eval.json.
 
 Stages are the entries of `STAGES` (name -> function(args) -> exit code);
-`dyna` (dynamics-regulated training, Alg. 2) is not available yet.
+`--stage dyna` (Alg. 2, `egokin.train.kinpoly_dyna`) starts from the
+supervised run --init SL_RUN and drives the UHC --uhc DIR (default the
+shipped assets/uhc); --config is a `DynaTrainConfig` JSON
+(experiments/kinpoly_dyna_*.json).
 """
 
 from __future__ import annotations
@@ -40,14 +43,34 @@ def _train_sl(args: argparse.Namespace) -> int:
   return 0
 
 
-def _not_available(args: argparse.Namespace) -> int:
-  print(f"egokin train kinpoly: --stage {args.stage} is not available yet",
-        file=sys.stderr)
-  return 2
+def _train_dyna(args: argparse.Namespace) -> int:
+  # pylint: disable=import-outside-toplevel
+  from egokin import config_json
+  from egokin.train import kinpoly_dyna
+  # pylint: enable=import-outside-toplevel
+  if args.init is None:
+    print("egokin train kinpoly: --stage dyna needs --init SL_RUN (the "
+          "supervised run Alg. 2 starts from)", file=sys.stderr)
+    return 2
+  config = args.config
+  if config is None and args.resume is not None:
+    config = os.path.join(args.resume, "config.json")
+  cfg = (config_json.load_json(kinpoly_dyna.DynaTrainConfig, config)
+         if config else kinpoly_dyna.DynaTrainConfig())
+  cfg = config_json.replace_from_strings(cfg, args.set)
+  _, history = kinpoly_dyna.train_dyna(args.data, args.init, cfg, args.out,
+                                       uhc_path=args.uhc, resume=args.resume)
+  if history:
+    it, m = history[-1]
+    shown = [k for k in ("episode/return", "episode/length", "sl/loss",
+                         "env/body_pos_error") if k in m]
+    print(f"iteration {it}: " + ", ".join(f"{k}={m[k]:.4g}" for k in shown))
+  print(f"checkpoints in {args.out}")
+  return 0
 
 
 # Stage name -> function(args) -> exit code.
-STAGES = {"sl": _train_sl, "dyna": _not_available}
+STAGES = {"sl": _train_sl, "dyna": _train_dyna}
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -64,6 +87,9 @@ def add_parser(train_sub) -> None:
                  "kinpoly_sl_*.json)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="override, e.g. batch_size=8 or policy.step_gru=256")
+  p.add_argument("--init", help="dyna: the supervised (sl) run to start from")
+  p.add_argument("--uhc", help="dyna: UHC directory or run (default: "
+                 "assets/uhc)")
   p.add_argument("--out", required=True, help="run directory")
   p.add_argument("--resume", help="continue from the newest checkpoint in "
                  "RUN (may be --out)")

@@ -1,0 +1,295 @@
+"""Test-time estimation: the kinematic policy's mean action, closed loop with
+the frozen UHC in simulation (the paper's inference, section 3.3).
+
+For a take's observations (image features phi_t, camera track h_t, object
+pose o_t, action one-hot; `egokin.policies.agent_centric`'s inputs, (T, ...)):
+
+    q_0 = pi_init(context)                          first pose
+    for t in 0 .. T-2:
+      c_t = T_AC(q_t, inputs of frame t+1)          from the SIMULATED q_t
+      a_t = mean of pi_step(h_t, c_t)
+      q~_{t+1} = T_finite(q_t, a_t)                 kinematic target
+      PD targets, root wrench = UHC(q_t, qd_t, q~_{t+1})
+      q_{t+1} = 15 physics steps at 450 Hz
+
+Two backends with the same jitted policy functions:
+* `estimate_take(..., backend="mujoco")`: one take on C MuJoCo (CPU).
+* `estimate_batch(...)`: many takes at once on MJX (`DynaEnv.reset_to` +
+  `lax.scan` of vmapped steps).
+Both return the simulated poses q_{0:T}, the kinematic targets and the
+object trajectories; `estimate_video` runs the whole chain from a video file
+(flow -> features -> inputs -> estimation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from egokin import physics
+from egokin import rotations as rot
+from egokin.model import build_scene
+from egokin.model import objects as objs
+from egokin.model import smpl_constants as C
+from egokin.policies import agent_centric as ac
+from egokin.policies.uhc import UHC, load_uhc, uhc_control
+
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__))), "assets")
+DEFAULT_KINPOLY = os.path.join(ASSETS, "kinpoly", "dyna")
+FALLBACK_KINPOLY = os.path.join(ASSETS, "kinpoly", "sl")
+
+
+@dataclasses.dataclass(frozen=True)
+class Models:
+  """What estimation needs: kinematic policy, its params, the UHC."""
+
+  policy: Any  # egokin.policies.kinematic.KinematicPolicy
+  params: Any
+  uhc: UHC
+  source: dict  # where each came from (for reports)
+
+  @property
+  def kin_cfg(self):
+    return self.policy.cfg
+
+
+def load_models(kinpoly: str | None = None, uhc: str | None = None
+                ) -> Models:
+  """Loads a kinematic-policy run (Alg. 2 `dyna` run, or an Alg. 1 `sl`
+  run; default the shipped assets/kinpoly/dyna, else assets/kinpoly/sl) and
+  a UHC (default assets/uhc)."""
+  from egokin.train import kinpoly_sl  # pylint: disable=import-outside-toplevel
+  if kinpoly is None:
+    kinpoly = DEFAULT_KINPOLY if os.path.isdir(DEFAULT_KINPOLY) \
+        else FALLBACK_KINPOLY
+  if not os.path.isdir(kinpoly):
+    raise FileNotFoundError(f"{kinpoly}: no kinematic-policy run (train one "
+                            "with `egokin train kinpoly`)")
+  if os.path.isfile(os.path.join(kinpoly, "dyna.json")):
+    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
+    policy, params, _ = kinpoly_dyna.load_dyna(kinpoly)
+    stage = "dyna"
+  else:
+    policy, params, _ = kinpoly_sl.load_kinpoly(kinpoly)
+    stage = "sl"
+  controller = load_uhc(uhc)
+  return Models(policy=policy, params=params, uhc=controller,
+                source={"kinpoly": os.path.abspath(kinpoly), "stage": stage,
+                        "uhc": os.path.abspath(uhc) if uhc else "assets/uhc"})
+
+
+def _step_fn(models: Models):
+  """Jitted (carry, q, qd, inputs_next) -> (carry, target, ctrl, wrench)."""
+  policy, cfg = models.policy, models.kin_cfg
+
+  def f(params, uhc, carry, q, v, inputs_next):
+    c_t = ac.agent_centric_input(q, inputs_next, cfg)
+    carry, mean = policy.step(params, carry, c_t)
+    target = ac.integrate(q, mean, getattr(cfg, "dt", ac.DT))
+    ctrl, wrench = uhc_control(uhc, q, v, target)
+    return carry, target, ctrl, wrench
+  return jax.jit(f)
+
+
+def _frame(inputs: Mapping[str, np.ndarray], t: int) -> dict:
+  out = {k: np.asarray(v)[t] for k, v in inputs.items()
+         if k not in ("cam_pose_prev",)}
+  out["cam_pose_prev"] = np.asarray(inputs["cam_pose"])[max(t - 1, 0)]
+  return out
+
+
+def main_object(inputs: Mapping[str, np.ndarray]) -> str | None:
+  cls = int(np.asarray(inputs["obj_class"]).reshape(-1)[0])
+  if cls < 0:
+    return None
+  return next(n for n, o in objs.OBJECTS.items() if o.class_id == cls)
+
+
+def _place_object(m, d, scene, name: str | None, pose: np.ndarray) -> None:
+  if name is None:
+    return
+  if name == "box":
+    adr = scene.ids.box_qpos_adr
+    d.qpos[adr:adr + 7] = pose
+    table = scene.ids.object_mocap.get("box")
+    if table is not None and table >= 0:  # the table under the box
+      d.mocap_pos[table] = [pose[0], pose[1], 0.0]
+      d.mocap_quat[table] = np.asarray(rot.heading_quat(
+          jnp.asarray(pose[3:], jnp.float32)))
+  else:
+    k = scene.ids.object_mocap[name]
+    d.mocap_pos[k] = pose[:3]
+    d.mocap_quat[k] = pose[3:]
+
+
+def initial_pose(models: Models, inputs: Mapping[str, np.ndarray]):
+  """pi_init's first pose (76,) and velocity (75,) for a take's inputs."""
+  q0, v0 = jax.jit(models.policy.initial_state)(
+      models.params, {k: jnp.asarray(v) for k, v in inputs.items()
+                      if k != "cam_pose_prev"})
+  return np.asarray(q0, np.float64), np.asarray(v0, np.float64)
+
+
+def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
+                  qpos0: np.ndarray | None = None, scene=None,
+                  progress: bool = False) -> dict[str, np.ndarray]:
+  """One take on C MuJoCo: see the module docstring.
+
+  Args:
+    models: `load_models()`.
+    inputs: (T, ...) arrays: features, cam_pose, obj_pose, obj_class,
+      action (agent_centric's keys; cam_pose_prev is derived).
+    qpos0: first pose (76,); default pi_init's.
+    scene: a `build_scene` result holding the take's object (default: one
+      built for it).
+  Returns:
+    {"qpos": (T, 76) simulated, "target": (T, 76) kinematic targets (row 0
+    = qpos0), "obj_pose": (T, 7) the main object's simulated pose (zeros
+    without one), "object": name or ""}.
+  """
+  inputs = {k: np.asarray(v) for k, v in inputs.items()}
+  n = int(np.asarray(inputs["cam_pose"]).shape[0])
+  name = main_object(inputs)
+  if scene is None:
+    scene = build_scene([] if name is None else [name])
+  m = scene.model
+  d = mujoco.MjData(m)
+  if qpos0 is None:
+    qpos0, _ = initial_pose(models, inputs)
+  d.qpos[:C.NQ] = qpos0
+  pose0 = np.asarray(inputs["obj_pose"][0], np.float64)
+  _place_object(m, d, scene, name, pose0)
+  d.ctrl[:] = qpos0[7:]
+  mujoco.mj_forward(m, d)
+  step = _step_fn(models)
+  carry = models.policy.initial_carry(models.params)
+  qpos = np.zeros((n, C.NQ))
+  target = np.zeros((n, C.NQ))
+  obj = np.zeros((n, 7))
+  qpos[0], target[0] = d.qpos[:C.NQ], qpos0
+  obj[0] = _object_pose(m, d, scene, name)
+  root = int(scene.ids.pelvis)
+  frames = range(n - 1)
+  if progress:
+    from tqdm.auto import tqdm  # pylint: disable=import-outside-toplevel
+    frames = tqdm(frames, desc="estimate", unit="frame")
+  for t in frames:
+    carry, tgt, ctrl, wrench = step(
+        models.params, models.uhc, carry,
+        jnp.asarray(d.qpos[:C.NQ], jnp.float32),
+        jnp.asarray(d.qvel[:C.NV], jnp.float32), _frame(inputs, t + 1))
+    physics.mujoco_policy_step(m, d, np.asarray(ctrl, np.float64),
+                               np.asarray(wrench, np.float64),
+                               root_body=root)
+    if not np.all(np.isfinite(d.qpos)):
+      raise FloatingPointError(f"estimate_take: the simulation diverged at "
+                               f"frame {t + 1}")
+    qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], np.asarray(tgt)
+    obj[t + 1] = _object_pose(m, d, scene, name)
+  return {"qpos": qpos, "target": target, "obj_pose": obj,
+          "object": name or ""}
+
+
+def _object_pose(m, d, scene, name) -> np.ndarray:
+  if name is None:
+    return np.zeros(7)
+  if name == "box":
+    adr = scene.ids.box_qpos_adr
+    return d.qpos[adr:adr + 7].copy()
+  k = scene.ids.object_mocap[name]
+  return np.concatenate([d.mocap_pos[k], d.mocap_quat[k]])
+
+
+def make_batch_estimator(env, models: Models, num_steps: int):
+  """Jitted MJX estimator over takes of a `DynaEnv` (the same policy
+  functions as `estimate_take`): (clips (B,), qpos0 (B, 76)) -> simulated
+  qpos (B, num_steps + 1, 76) and kinematic targets."""
+  policy, uhc = models.policy, models.uhc
+  step_v = jax.vmap(policy.step, (None, 0, 0))
+
+  def run(params, clips, qpos0):
+    s = jax.vmap(lambda c, q: env.reset_to(c, 0, qpos=q))(clips, qpos0)
+    h = jnp.broadcast_to(policy.initial_carry(params),
+                         (clips.shape[0],) + policy.initial_carry(params).shape)
+
+    def body(c, _):
+      s, h = c
+      h, mean = step_v(params, h, s.obs)
+      q = s.data.qpos[:, :C.NQ]
+      tgt = jax.vmap(env.kinematic_target)(q, mean)
+      d = s.data
+      ctrl, wrench = jax.vmap(uhc_control, (None, 0, 0, 0))(
+          uhc, q, d.qvel[:, :C.NV], tgt)
+      d = jax.vmap(lambda d, c_, w: physics.mjx_policy_step(
+          env.mx, d, c_, w, root_body=int(env.scene.ids.pelvis),
+          n_substeps=env.cfg.physics.n_substeps))(d, ctrl, wrench)
+      frame = jnp.minimum(s.info["frame"] + 1,
+                          env.library.lengths[s.info["clip"]] - 1)
+      obs = jax.vmap(env.observe)(d.qpos[:, :C.NQ], s.info["clip"], frame)
+      s = s.replace(data=d, obs=obs, info=dict(s.info, frame=frame))
+      return (s, h), (d.qpos[:, :C.NQ], tgt)
+
+    _, (qs, tgts) = jax.lax.scan(body, (s, h), None, length=num_steps)
+    qpos = jnp.concatenate([s.data.qpos[None, :, :C.NQ], qs], 0)
+    return jnp.swapaxes(qpos, 0, 1), jnp.swapaxes(tgts, 0, 1)
+
+  return jax.jit(run)
+
+
+def video_inputs(video: str, camera: str | None = None,
+                 object_name: str | None = None,
+                 object_pose: str | None = None, encoder=None,
+                 action: str | None = None) -> dict[str, np.ndarray]:
+  """A take's inputs from a video file (any OpenCV format; resized and
+  resampled to 30 fps), an optional camera-trajectory CSV and an optional
+  object (name + "x,y,z,qw,qx,qy,qz" or an object CSV)."""
+  from egokin.features import extract  # pylint: disable=import-outside-toplevel
+  from egokin.observe import objects as obs_objects  # pylint: disable=import-outside-toplevel
+  enc = extract.load_encoder() if encoder is None else encoder
+  feats = extract.video_features(enc, video, camera)
+  n = int(feats["features"].shape[0])
+  cam = np.zeros((n, 7), np.float32)
+  if camera is not None:
+    pose = np.asarray(feats["camera_pose"], np.float32)
+    k = min(n, pose.shape[0])
+    cam[:k] = pose[:k]
+    cam[k:] = pose[k - 1]
+  obj = np.zeros((n, 7), np.float32)
+  cls = -1
+  if object_pose is not None or object_name is not None:
+    if object_pose is None:
+      raise ValueError("--object needs --object-pose (x,y,z,qw,qx,qy,qz or "
+                       "an object CSV)")
+    names, poses = obs_objects.load_object_poses(object_pose, n,
+                                                 name=object_name)
+    obj = np.asarray(poses[:, 0], np.float32)
+    cls = objs.OBJECTS[names[0]].class_id
+  one_hot = np.zeros((n, 4), np.float32)
+  act = action or (objs.OBJECTS[object_name].action if object_name else None)
+  if act is not None:
+    one_hot[:, C.ACTIONS.index(act)] = 1.0
+  return {"features": np.asarray(feats["features"], np.float32),
+          "cam_pose": cam, "obj_pose": obj,
+          "obj_class": np.full((n,), cls, np.int32), "action": one_hot}
+
+
+def estimate_video(video: str, camera: str | None = None,
+                   object_name: str | None = None,
+                   object_pose: str | None = None,
+                   models: Models | None = None,
+                   progress: bool = True) -> dict[str, np.ndarray]:
+  """The whole chain from a video file; see `estimate_take`."""
+  models = load_models() if models is None else models
+  inputs = video_inputs(video, camera, object_name, object_pose)
+  out = estimate_take(models, inputs, progress=progress)
+  out["inputs"] = inputs
+  out["models"] = models.source
+  return out

@@ -1,0 +1,406 @@
+"""Dynamics-regulated training of the kinematic policy (Alg. 2).
+
+One jitted iteration (`make_train_step`):
+
+1. Rollout: `unroll_length` steps of `num_envs` takes in MJX (`DynaEnv`), as
+   one `lax.scan` over vmapped env steps. The per-step model pi_step is a
+   Gaussian policy around its mean action (fixed log-std, FACTS -3.2); its
+   GRU state is carried here (reset to zeros at episode starts) and stored
+   with each transition, so the update can re-evaluate the same step.
+2. PPO on pi_step (clipped surrogate over the stored (h_t, c_t), GAE from a
+   value MLP over c_t; `egokin.train.ppo`'s pure losses), `ppo_epochs`
+   epochs of minibatches.
+3. Supervised epochs on the visited states (`sl_epochs`): from the
+   SIMULATED pose q_t and the stored (h_t, c_t), the mean action integrated
+   (T_finite) must give the ground-truth next pose (Eq. 2's pose terms,
+   `kinpoly_sl.pose_errors`, and its root-velocity term); and pi_init's loss
+   on fresh ground-truth windows (`kinpoly_sl.compute_init_loss`).
+
+The host loop is `egokin.train.loop.train` (progress bar, TensorBoard,
+metrics.jsonl, orbax checkpoints, exact resume, SIGINT / SIGTERM).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from egokin import config_json
+from egokin.envs.dyna import DynaConfig, DynaEnv
+from egokin.model import smpl_constants as C
+from egokin.policies import agent_centric as ac
+from egokin.policies import kinematic as kin
+from egokin.policies.networks import MLP
+from egokin.train import kinpoly_data as kd
+from egokin.train import kinpoly_sl
+from egokin.train.ppo import (compute_episode_stats, compute_gae,
+                              compute_policy_loss, compute_value_loss,
+                              normalize_advantages)
+
+
+@dataclasses.dataclass(frozen=True)
+class DynaTrainConfig:
+  """An Alg. 2 run (FACTS, Kinematic policy: RL schedule)."""
+
+  # Batch: num_envs * unroll_length samples per iteration (FACTS ~10,000).
+  num_envs: int = 256
+  unroll_length: int = 40
+  num_minibatches: int = 4
+  ppo_epochs: int = 10
+  sl_epochs: int = 10
+  init_batch: int = 64  # ground-truth windows per pi_init step
+  init_length: int = 80
+  gamma: float = 0.95
+  lam: float = 0.95
+  clip_eps: float = 0.2
+  log_std: float = -3.2
+  policy_lr: float = 1e-5
+  value_lr: float = 3e-4
+  sl_lr: float = 1e-5
+  max_grad_norm: float = 40.0
+  value_hidden_sizes: tuple[int, ...] = (512, 256)
+  sl_weight: float = 1.0  # scales the supervised loss of visited states
+  # Env.
+  fall_distance: float = 0.5
+  max_episode_steps: int = 150
+  objects: tuple[str, ...] = ("chair", "box", "obstacle", "platform")
+  # Run.
+  seed: int = 0
+  total_iterations: int = 500
+  checkpoint_every: int = 25
+  keep_checkpoints: int = 2
+  eval_every: int = 0
+
+  def __post_init__(self):
+    for f in ("num_envs", "unroll_length", "num_minibatches", "ppo_epochs",
+              "init_batch", "init_length", "total_iterations",
+              "checkpoint_every", "keep_checkpoints", "max_episode_steps"):
+      if getattr(self, f) < 1:
+        raise ValueError(f"DynaTrainConfig.{f} must be >= 1, got "
+                         f"{getattr(self, f)}")
+    if (self.num_envs * self.unroll_length) % self.num_minibatches:
+      raise ValueError("DynaTrainConfig: num_envs * unroll_length must be "
+                       "divisible by num_minibatches")
+    if self.sl_epochs < 0 or self.eval_every < 0:
+      raise ValueError("DynaTrainConfig: sl_epochs and eval_every must be "
+                       ">= 0")
+
+  @property
+  def batch_size(self) -> int:
+    return self.num_envs * self.unroll_length
+
+  def env_config(self) -> DynaConfig:
+    return DynaConfig(objects=tuple(self.objects),
+                      fall_distance=self.fall_distance,
+                      max_episode_steps=self.max_episode_steps)
+
+  def to_dict(self) -> dict:
+    return config_json.to_dict(self)
+
+  @classmethod
+  def from_dict(cls, d: Mapping[str, Any], where: str = "config"
+                ) -> "DynaTrainConfig":
+    return config_json.from_dict(cls, d, where)
+
+
+@struct.dataclass
+class DynaTrainState:
+  params: Any  # kinematic policy {'init': ..., 'step': ...}
+  value_params: Any
+  opt_policy: Any
+  opt_value: Any
+  opt_sl: Any
+  env_state: Any  # batched DynaEnv State
+  carry: jnp.ndarray  # (num_envs, H) GRU state of each env's pi_step
+  key: jax.Array
+  iteration: jnp.ndarray
+  episode_return: jnp.ndarray
+  episode_length: jnp.ndarray
+
+
+@struct.dataclass
+class DynaTransition:
+  obs: jnp.ndarray  # (T, B, D_c) c_t
+  carry: jnp.ndarray  # (T, B, H) GRU state before step t
+  action: jnp.ndarray  # (T, B, 82)
+  log_prob: jnp.ndarray
+  reward: jnp.ndarray
+  done: jnp.ndarray
+  truncation: jnp.ndarray
+  qpos: jnp.ndarray  # (T, B, 76) simulated q_t
+  gt_next: jnp.ndarray  # (T, B, 76) ground truth of frame t + 1
+  metrics: Any
+
+
+def gaussian_log_prob(mean, action, log_std: float):
+  """Sum over the last axis of log N(action; mean, exp(log_std)^2)."""
+  z = (action - mean) * math.exp(-log_std)
+  return jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi), -1)
+
+
+def _adam(lr, clip):
+  return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
+
+
+def compute_visited_sl_loss(policy, params, carry, obs, qpos, gt_next,
+                            weights: Mapping[str, float]):
+  """Eq. 2's per-frame terms on visited states, all (N, ...) leading axes.
+
+  The mean action of pi_step at (h_t, c_t), integrated from the simulated
+  q_t, against the ground-truth next pose; root_vel compares the action's
+  velocities with those that take q_t to the ground truth.
+  """
+  _, mean = jax.vmap(policy.step, (None, 0, 0))(params, carry, obs)
+  pred = jax.vmap(ac.integrate)(qpos, mean)
+  terms = {k: jnp.mean(v) for k, v in
+           kinpoly_sl.pose_errors(pred, gt_next).items()}
+  target = jax.vmap(ac.action_from_poses)(qpos, gt_next)
+  terms["root_vel"] = jnp.mean(jnp.sum(jnp.square(mean[:, :6]
+                                                  - target[:, :6]), -1))
+  loss = sum(weights[k] * terms[k] for k in
+             ("root_pos", "root_rot", "joint", "body_pos", "root_vel"))
+  return loss, terms
+
+
+def make_value(cfg: DynaTrainConfig) -> MLP:
+  return MLP(tuple(cfg.value_hidden_sizes), 1, "tanh", out_scale=1.0)
+
+
+def make_train_state(key, env: DynaEnv, policy, params,
+                     cfg: DynaTrainConfig) -> DynaTrainState:
+  """A fresh state: `params` are the supervised policy's (Alg. 2 starts
+  from Alg. 1)."""
+  k_v, k_env, k_run = jax.random.split(key, 3)
+  value = make_value(cfg)
+  value_params = value.init(k_v, jnp.zeros((1, env.observation_size)))
+  env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs))
+  carry = jnp.broadcast_to(policy.initial_carry(params),
+                           (cfg.num_envs,) + policy.initial_carry(params).shape)
+  return DynaTrainState(
+      params=params, value_params=value_params,
+      opt_policy=_adam(cfg.policy_lr, cfg.max_grad_norm).init(params["step"]),
+      opt_value=_adam(cfg.value_lr, cfg.max_grad_norm).init(value_params),
+      opt_sl=_adam(cfg.sl_lr, cfg.max_grad_norm).init(params),
+      env_state=env_state, carry=jnp.asarray(carry), key=k_run,
+      iteration=jnp.zeros((), jnp.int32),
+      episode_return=jnp.zeros(cfg.num_envs),
+      episode_length=jnp.zeros(cfg.num_envs))
+
+
+def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
+                    sl_cfg: kinpoly_sl.KinSLConfig, data: kd.KinData):
+  """train_step(DynaTrainState) -> (state, metrics), jitted; `data` (the
+  training takes' frames) feeds pi_init's supervised steps."""
+  value_net = make_value(cfg)
+  opt_p = _adam(cfg.policy_lr, cfg.max_grad_norm)
+  opt_v = _adam(cfg.value_lr, cfg.max_grad_norm)
+  opt_s = _adam(cfg.sl_lr, cfg.max_grad_norm)
+  weights = sl_cfg.weights()
+  lib = env.library
+  step_v = jax.vmap(policy.step, (None, 0, 0))
+  sigma = math.exp(cfg.log_std)
+
+  def value(vp, obs):
+    return value_net.apply(vp, obs)[..., 0]
+
+  def rollout(ts, key):
+    def body(c, k):
+      s, h = c
+      h_new, mean = step_v(ts.params, h, s.obs)
+      a = mean + sigma * jax.random.normal(k, mean.shape)
+      logp = gaussian_log_prob(mean, a, cfg.log_std)
+      clip, frame = s.info["clip"], s.info["frame"]
+      nxt = jnp.minimum(frame + 1, lib.lengths[clip] - 1)
+      s2 = jax.vmap(env.step)(s, a)
+      h0 = policy.initial_carry(ts.params)
+      h_new = jnp.where(s2.done[:, None] > 0, h0[None], h_new)
+      tr = DynaTransition(obs=s.obs, carry=h, action=a, log_prob=logp,
+                          reward=s2.reward, done=s2.done,
+                          truncation=s2.info["truncation"],
+                          qpos=s.data.qpos[:, :C.NQ],
+                          gt_next=lib.qpos[clip, nxt], metrics=s2.metrics)
+      return (s2, h_new), tr
+    keys = jax.random.split(key, cfg.unroll_length)
+    (s, h), traj = jax.lax.scan(body, (ts.env_state, ts.carry), keys)
+    return s, h, traj
+
+  def ppo_loss(step_params, vp, params, mb):
+    full = {**params, "step": step_params}
+    _, mean = step_v(full, mb["carry"], mb["obs"])
+    logp = gaussian_log_prob(mean, mb["action"], cfg.log_std)
+    adv = normalize_advantages(mb["adv"], mb["mask"])
+    pg, m = compute_policy_loss(logp, mb["log_prob"], adv, mb["mask"],
+                                cfg.clip_eps)
+    vl = compute_value_loss(value(vp, mb["obs"]), mb["target"], mb["mask"])
+    return pg + vl, {"loss/policy": pg, "loss/value": vl,
+                     "ppo/clip_frac": m["clip_frac"],
+                     "ppo/approx_kl": m["approx_kl"]}
+
+  def epochs(fn, carry, batch, key, n_epochs):
+    n = cfg.batch_size
+    mb_size = n // cfg.num_minibatches
+
+    def epoch(c, k):
+      perm = jax.random.permutation(k, n)
+      shuffled = jax.tree.map(
+          lambda x: x[perm].reshape((cfg.num_minibatches, mb_size)
+                                    + x.shape[1:]), batch)
+      return jax.lax.scan(fn, c, shuffled)
+    c, metrics = jax.lax.scan(epoch, carry, jax.random.split(key, n_epochs))
+    return c, jax.tree.map(jnp.mean, metrics)
+
+  def ppo_mb(c, mb):
+    step_params, vp, o_p, o_v, params = c
+    (_, m), (g_p, g_v) = jax.value_and_grad(ppo_loss, argnums=(0, 1),
+                                            has_aux=True)(
+        step_params, vp, params, mb)
+    u_p, o_p = opt_p.update(g_p, o_p, step_params)
+    u_v, o_v = opt_v.update(g_v, o_v, vp)
+    return (optax.apply_updates(step_params, u_p),
+            optax.apply_updates(vp, u_v), o_p, o_v, params), m
+
+  def sl_mb(c, mb):
+    params, o_s = c
+    def loss_fn(p):
+      loss, terms = compute_visited_sl_loss(policy, p, mb["carry"], mb["obs"],
+                                            mb["qpos"], mb["gt_next"],
+                                            weights)
+      return cfg.sl_weight * loss, terms
+    (loss, terms), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    u, o_s = opt_s.update(g, o_s, params)
+    return (optax.apply_updates(params, u), o_s), {
+        "sl/loss": loss, **{f"sl/{k}": v for k, v in terms.items()}}
+
+  def init_step(c, k):
+    params, o_s = c
+    w = kd.sample_windows(k, data, cfg.init_batch, cfg.init_length)
+
+    def loss_fn(p):
+      q0, v0 = jax.vmap(policy.initial_state, (None, 0, 0))(
+          p, w.inputs, w.mask)
+      return kinpoly_sl.compute_init_loss(q0, v0, w.qpos[:, 0], w.qvel[:, 0],
+                                          weights)
+    (loss, terms), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    u, o_s = opt_s.update(g, o_s, params)
+    return (optax.apply_updates(params, u), o_s), {
+        "init/loss": loss, **{f"init/{k}": v for k, v in terms.items()}}
+
+  def train_step(ts: DynaTrainState):
+    key, k_roll, k_ppo, k_sl, k_init = jax.random.split(ts.key, 5)
+    env_state, carry, traj = rollout(ts, k_roll)
+    values = value(ts.value_params, traj.obs)
+    bootstrap = value(ts.value_params, env_state.obs)
+    vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
+                          traj.truncation, cfg.gamma, cfg.lam)
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    batch = {"obs": flat(traj.obs), "carry": flat(traj.carry),
+             "action": flat(traj.action), "log_prob": flat(traj.log_prob),
+             "adv": flat(adv), "target": flat(vs),
+             "mask": flat(1.0 - traj.truncation), "qpos": flat(traj.qpos),
+             "gt_next": flat(traj.gt_next)}
+    (step_params, vp, o_p, o_v, _), ppo_m = epochs(
+        ppo_mb, (ts.params["step"], ts.value_params, ts.opt_policy,
+                 ts.opt_value, ts.params), batch, k_ppo, cfg.ppo_epochs)
+    params = {**ts.params, "step": step_params}
+    metrics = dict(ppo_m)
+    o_s = ts.opt_sl
+    if cfg.sl_epochs:
+      (params, o_s), sl_m = epochs(sl_mb, (params, o_s), batch, k_sl,
+                                   cfg.sl_epochs)
+      (params, o_s), init_m = jax.lax.scan(
+          init_step, (params, o_s), jax.random.split(k_init, cfg.sl_epochs))
+      metrics.update(sl_m)
+      metrics.update(jax.tree.map(jnp.mean, init_m))
+    ep_ret, ep_len, ep_m = compute_episode_stats(
+        traj.reward, traj.done, traj.truncation, ts.episode_return,
+        ts.episode_length)
+    metrics.update(ep_m)
+    metrics.update({f"env/{k}": jnp.mean(v) for k, v in traj.metrics.items()})
+    metrics.update({"rollout/reward": jnp.mean(traj.reward),
+                    "rollout/value": jnp.mean(values),
+                    "nonfinite/params": 1.0 - jnp.all(jnp.asarray(
+                        [jnp.all(jnp.isfinite(x))
+                         for x in jax.tree.leaves(params)]))})
+    new = ts.replace(params=params, value_params=vp, opt_policy=o_p,
+                     opt_value=o_v, opt_sl=o_s, env_state=env_state,
+                     carry=carry, key=key, iteration=ts.iteration + 1,
+                     episode_return=ep_ret, episode_length=ep_len)
+    return new, metrics
+
+  return jax.jit(train_step)
+
+
+# ----------------------------------------------------------------------------
+# The run.
+
+
+def build(dataset, sl_run: str, cfg: DynaTrainConfig,
+          uhc_path: str | None = None):
+  """(env, policy, params, sl_cfg, train KinData) of an Alg. 2 run: the
+  supervised run `sl_run`'s policy and config, the training takes of
+  `dataset` (a dataset directory, authors' pickle or AuthorsDataset) in a
+  `DynaEnv` driving the UHC at `uhc_path` (default: the shipped one)."""
+  from egokin.envs.dyna import from_kin_data
+  from egokin.policies.uhc import load_uhc
+  policy, params, sl_cfg = kinpoly_sl.load_kinpoly(sl_run)
+  train_data, _ = kinpoly_sl.load_train_test(dataset, sl_cfg)
+  lib, inputs = from_kin_data(train_data)
+  env = DynaEnv(lib, inputs, load_uhc(uhc_path), sl_cfg.policy,
+                cfg.env_config())
+  return env, policy, params, sl_cfg, train_data
+
+
+def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
+               uhc_path: str | None = None, resume=None, progress_fn=None):
+  """Alg. 2 from the supervised run `sl_run` until cfg.total_iterations.
+
+  out_dir gets ckpt_<iteration>/ (orbax, resumable exactly), config.json
+  (this config), dyna.json (the supervised run, UHC and data it started
+  from), metrics.jsonl and tb/. Returns (state, history) as
+  `egokin.train.loop.train`.
+  """
+  import os  # pylint: disable=import-outside-toplevel
+  from egokin.io import atomic_write_json
+  from egokin.train.loop import train
+  env, policy, params, sl_cfg, data = build(dataset, sl_run, cfg, uhc_path)
+  os.makedirs(out_dir, exist_ok=True)
+  atomic_write_json(os.path.join(out_dir, "dyna.json"), {
+      "sl_run": os.path.abspath(sl_run),
+      "uhc": os.path.abspath(uhc_path) if uhc_path else "assets/uhc",
+      "dataset": str(dataset) if isinstance(dataset, (str, os.PathLike))
+      else type(dataset).__name__,
+      "takes": list(env.library.names), "kinpoly_sl": sl_cfg.to_dict()})
+  device_data = jax.device_put(jax.tree.map(jnp.asarray, data))
+  step = make_train_step(env, policy, cfg, sl_cfg, device_data)
+  make_state = lambda: make_train_state(  # noqa: E731
+      jax.random.PRNGKey(cfg.seed), env, policy, params, cfg)
+  return train(env, cfg, out_dir, resume=resume, progress_fn=progress_fn,
+               train_step=step, make_state=make_state)
+
+
+def load_dyna(run_dir: str):
+  """(policy, params, DynaTrainConfig) of a dyna run's newest checkpoint."""
+  import json  # pylint: disable=import-outside-toplevel
+  import os  # pylint: disable=import-outside-toplevel
+  from egokin.train.checkpoint import Checkpointer
+  with open(os.path.join(run_dir, "dyna.json")) as f:
+    meta = json.load(f)
+  sl_cfg = kinpoly_sl.KinSLConfig.from_dict(meta["kinpoly_sl"], run_dir)
+  policy = kin.make_kinematic_policy(sl_cfg.policy)
+  ckpt = Checkpointer(run_dir, max_to_keep=None, read_only=True)
+  try:
+    step = ckpt.latest_step()
+    if step is None:
+      raise FileNotFoundError(f"{run_dir}: no checkpoint (ckpt_<i>/)")
+    raw = ckpt._manager.restore(step)  # noqa: SLF001  (untyped: params only)
+  finally:
+    ckpt.close()
+  cfg = DynaTrainConfig.from_dict(dict(raw.config), run_dir)
+  return policy, raw.state["params"], cfg

@@ -1,0 +1,208 @@
+"""Dynamics-regulated stage (Alg. 2) and estimation: losses, reward, env.
+
+Fast tests use pure functions and the env's reward / observation (no MJX
+step is compiled); the slow ones run one training iteration, a resume, and
+compare MJX with C MuJoCo estimation.
+"""
+
+from collections import namedtuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from egokin import kinematics
+from egokin.envs import dyna
+from egokin.model import smpl_constants as C
+from egokin.motion import synthesize_library
+from egokin.policies import agent_centric as ac
+from egokin.policies import kinematic as kin
+from egokin.policies import uhc as uhc_lib
+from egokin.policies.networks import make_ppo_networks
+from egokin.train import kinpoly_data as kd
+from egokin.train import kinpoly_dyna as kdyna
+from egokin.train import kinpoly_sl
+from egokin.train.config import PPOConfig
+from egokin.train.normalize import init_normalizer
+
+FakePolicy = namedtuple("FakePolicy", "step")
+
+
+def _kin_data(lib) -> kd.KinData:
+  """KinData of a library's clips (camera = ground-truth head, no features)."""
+  parts = [lib.clip(i) for i in range(lib.num_clips)]
+  lengths = np.array([p["qpos"].shape[0] for p in parts], np.int32)
+  starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int32)
+  cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731
+  n = int(lengths.sum())
+  cls = np.concatenate([np.full(l, int(lib.obj_class[i]), np.int32)
+                        for i, l in enumerate(lengths)])
+  action = np.zeros((n, 4), np.float32)
+  for i, (s, l) in enumerate(zip(starts, lengths)):
+    a = int(lib.action_id[i])
+    if a < 4:
+      action[s:s + l, a] = 1.0
+  prev = np.arange(n, dtype=np.int32) - 1
+  prev[starts] = starts
+  return kd.KinData(qpos=cat("qpos"), qvel=cat("qvel"),
+                    features=np.zeros((n, 0), np.float32),
+                    cam_pose=cat("head_pose"), prev=prev,
+                    obj_pose=cat("obj_pose"), obj_pose_gt=cat("obj_pose"),
+                    obj_class=cls, action=action, start=starts,
+                    length=lengths, names=lib.names)
+
+
+def _random_uhc(obs_size, hidden=(16,)):
+  cfg = PPOConfig(policy_hidden_sizes=hidden, value_hidden_sizes=(8,))
+  params = make_ppo_networks(obs_size, C.NU + 6, cfg).init(
+      jax.random.PRNGKey(0))
+  ts = namedtuple("TS", "params normaliser")(params, init_normalizer(obs_size))
+  return uhc_lib.from_train_state(ts, cfg)
+
+
+@pytest.fixture(scope="module")
+def setup():
+  lib = synthesize_library(2, seed=4, kinds=("walk", "sit"), min_seconds=2,
+                           max_seconds=2)
+  data = _kin_data(lib)
+  lib2, inputs = dyna.from_kin_data(data)
+  kin_cfg = kin.KinPolicyConfig(use_features=False, step_gru=16,
+                                step_mlp=(16,), init_gru=8, init_mlp=(8,))
+  uhc = _random_uhc(661)
+  env = dyna.DynaEnv(lib2, inputs, uhc, kin_cfg,
+                     dyna.DynaConfig(objects=("chair",)))
+  return lib, data, lib2, inputs, kin_cfg, uhc, env
+
+
+def test_gaussian_log_prob_matches_scipy():
+  mean = np.array([[0.1, -0.2, 0.3]])
+  a = np.array([[0.12, -0.25, 0.31]])
+  got = kdyna.gaussian_log_prob(jnp.asarray(mean), jnp.asarray(a), -3.2)
+  want = stats.norm.logpdf(a, mean, np.exp(-3.2)).sum(-1)
+  np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_visited_sl_loss_hand_values(setup):
+  lib = setup[0]
+  q = lib.qpos[0, 10:13]
+  gt = lib.qpos[0, 11:14]
+  exact = jax.vmap(ac.action_from_poses)(q, gt)
+  policy = FakePolicy(step=lambda params, h, c: (h, c))
+  w = kinpoly_sl.KinSLConfig().weights()
+  h = jnp.zeros((3, 1))
+  loss, terms = kdyna.compute_visited_sl_loss(policy, None, h, exact, q, gt, w)
+  assert float(loss) < 1e-6, terms
+  # +0.3 m/s forward in the heading frame: 1 cm more root travel per frame.
+  off = exact.at[:, 0].add(0.3)
+  loss, terms = kdyna.compute_visited_sl_loss(policy, None, h, off, q, gt, w)
+  np.testing.assert_allclose(terms["root_vel"], 0.09, rtol=1e-3)
+  np.testing.assert_allclose(terms["root_pos"], 1e-4, rtol=2e-2)
+  np.testing.assert_allclose(terms["body_pos"], 24e-4, rtol=2e-2)
+  np.testing.assert_allclose(
+      loss, 50 * 1e-4 + 10 * 24e-4 + 1 * 0.09, rtol=2e-2)
+
+
+def test_library_and_inputs_from_kin_data(setup):
+  lib, data, lib2, inputs, *_ = setup
+  np.testing.assert_allclose(lib2.qpos[1, :lib.lengths[1]],
+                             lib.qpos[1, :lib.lengths[1]], atol=1e-6)
+  assert tuple(lib2.obj_class.tolist()) == tuple(lib.obj_class.tolist())
+  f = dyna.frame_inputs(inputs, 1, 5)
+  np.testing.assert_allclose(f["cam_pose"], lib.head_pose[1, 5], atol=1e-6)
+  np.testing.assert_allclose(f["cam_pose_prev"], lib.head_pose[1, 4],
+                             atol=1e-6)
+  late = dyna.frame_inputs(inputs, 0, 10_000)  # clamped to the last frame
+  np.testing.assert_allclose(late["cam_pose"], inputs["cam_pose"][0, -1])
+
+
+def test_reward_terms_hand_values(setup):
+  lib, *_, env = setup
+  clip, frame = 1, 20
+  gt_q, gt_v = lib.qpos[clip, frame], lib.qvel[clip, frame]
+  r, terms, err = env.reward(gt_q, gt_v, gt_q, clip, frame)
+  np.testing.assert_allclose(r, 1.0, atol=1e-5)
+  assert float(err) < 1e-5
+  # The whole body 0.1 m higher; the kinematic target there too.
+  up = gt_q.at[2].add(0.1)
+  r, terms, err = env.reward(up, gt_v, up, clip, frame)
+  np.testing.assert_allclose(terms["head_position"], np.exp(-45 * 0.01),
+                             rtol=1e-4)
+  np.testing.assert_allclose(terms["gt_pose"], np.exp(-5 * 0.1), rtol=1e-4)
+  np.testing.assert_allclose(terms["kin_body_position"], 1.0, atol=1e-6)
+  np.testing.assert_allclose(err, 0.1, rtol=1e-4)
+  w = np.array([0.15, 0.15, 0.2, 0.2, 0.2, 0.1])
+  t = np.array([np.exp(-0.45), 1, 1, 1, np.exp(-0.5), 1])
+  np.testing.assert_allclose(r, (w * t).sum() / w.sum(), rtol=1e-4)
+
+
+def test_observation_is_t_ac_of_the_simulated_state(setup):
+  lib, data, lib2, inputs, kin_cfg, uhc, env = setup
+  s = env.reset_to(0, 7)
+  want = ac.agent_centric_input(s.data.qpos[:C.NQ],
+                                dyna.frame_inputs(inputs, 0, 8), kin_cfg)
+  np.testing.assert_allclose(s.obs, want, atol=1e-6)
+  assert s.obs.shape == (env.observation_size,)
+  q0 = lib.qpos[0, 3].at[2].add(0.05)
+  s = env.reset_to(0, 0, qpos=q0)
+  np.testing.assert_allclose(s.data.qpos[:C.NQ], q0)
+  np.testing.assert_array_equal(s.data.qvel[:C.NV], 0.0)
+
+
+def test_config_round_trip_and_errors():
+  cfg = kdyna.DynaTrainConfig(num_envs=8, unroll_length=4, num_minibatches=2)
+  assert kdyna.DynaTrainConfig.from_dict(cfg.to_dict()) == cfg
+  assert cfg.batch_size == 32
+  with pytest.raises(ValueError, match="divisible"):
+    kdyna.DynaTrainConfig(num_envs=3, unroll_length=1, num_minibatches=2)
+
+
+@pytest.mark.slow
+def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
+  """One Alg. 2 iteration (finite metrics, params move), exact resume, and
+  MJX vs C MuJoCo estimation of the same take agreeing within parity."""
+  from egokin import estimate
+  from egokin.train.loop import train
+  lib, data, lib2, inputs, kin_cfg, uhc, env = setup
+  policy = kin.make_kinematic_policy(kin_cfg)
+  params = policy.init(jax.random.PRNGKey(1))
+  sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
+  cfg = kdyna.DynaTrainConfig(num_envs=2, unroll_length=3, num_minibatches=2,
+                              ppo_epochs=1, sl_epochs=1, init_batch=2,
+                              init_length=8, value_hidden_sizes=(8,),
+                              total_iterations=2, checkpoint_every=1,
+                              objects=("chair",))
+  dev = jax.tree.map(jnp.asarray, data)
+  step = kdyna.make_train_step(env, policy, cfg, sl_cfg, dev)
+  make = lambda: kdyna.make_train_state(jax.random.PRNGKey(0), env, policy,  # noqa: E731
+                                        params, cfg)
+  quiet = lambda i, m: None  # noqa: E731
+  ts_full, hist_full = train(env, cfg, str(tmp_path / "a"), progress_fn=quiet,
+                             train_step=step, make_state=make)
+  m = hist_full[0][1]
+  assert all(np.isfinite(v) for k, v in m.items()
+             if not k.startswith("episode/")), m
+  assert 0.0 <= m["env/reward/head_position"] <= 1.0
+  moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
+                       ts_full.params["step"], params["step"])
+  assert max(jax.tree.leaves(moved)) > 0.0
+  half = cfg.__class__(**{**cfg.__dict__, "total_iterations": 1})
+  train(env, half, str(tmp_path / "b"), progress_fn=quiet, train_step=step,
+        make_state=make)
+  ts_b, hist_b = train(env, cfg, str(tmp_path / "b"), resume=True,
+                       progress_fn=quiet, train_step=step, make_state=make)
+  jax.tree.map(np.testing.assert_array_equal, ts_full.params, ts_b.params)
+  # Estimation: the same take on MJX (batched) and C MuJoCo.
+  models = estimate.Models(policy=policy, params=params, uhc=uhc, source={})
+  n = 8
+  take = {k: np.asarray(v[1, :n]) for k, v in inputs.items()
+          if k != "cam_pose_prev"}
+  q0 = np.asarray(lib.qpos[1, 0])
+  cpu = estimate.estimate_take(models, take, qpos0=q0, scene=env.scene)
+  run = estimate.make_batch_estimator(env, models, n - 1)
+  mjx_q, _ = run(params, jnp.array([1]), jnp.asarray(q0)[None])
+  err = np.max(np.abs(np.asarray(mjx_q[0]) - cpu["qpos"]))
+  assert err < 5e-3, err
+  pos, _ = kinematics.forward_kinematics(jnp.asarray(cpu["qpos"], jnp.float32))
+  assert np.all(np.isfinite(np.asarray(pos)))
