@@ -153,3 +153,37 @@ def test_export_cli(tmp_path):
   assert main(["model", "export", str(out), "--objects", "sofa"]) == 2
   export(str(out))  # the default humanoid alone
   assert mujoco.MjModel.from_xml_path(str(out)).nq == 76
+
+
+def _collides(m, g1, g2) -> bool:
+  """MuJoCo's contype / conaffinity filter for a geom pair."""
+  return bool((m.geom_contype[g1] & m.geom_conaffinity[g2])
+              or (m.geom_contype[g2] & m.geom_conaffinity[g1]))
+
+
+def test_objects_collide_only_with_their_contact_bodies():
+  import mujoco
+  from egokin.model import build_scene
+  from egokin.model import objects as objs
+  scene = build_scene(["chair", "box", "obstacle", "platform"])
+  m = scene.model
+  name = lambda i, t: mujoco.mj_id2name(m, t, i)  # noqa: E731
+  body_of = {g: name(int(m.geom_bodyid[g]), mujoco.mjtObj.mjOBJ_BODY)
+             for g in range(m.ngeom)}
+  human = [g for g in range(m.ngeom) if m.geom_contype[g]
+           and body_of[g] in C.MJ_NAMES]
+  floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+  assert all(_collides(m, g, floor) for g in human)
+  for obj in objs.OBJECTS:
+    for gname in objs.object_geom_names(obj):
+      g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, gname)
+      touching = {body_of[h] for h in human if _collides(m, g, h)}
+      assert touching == set(objs.CONTACT_BODIES[obj]), (obj, touching)
+  gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
+  assert _collides(m, gid("box"), gid("table_top"))
+  assert _collides(m, gid("box"), floor)
+  assert not _collides(m, gid("table_leg"), human[0])
+  assert m.geom_type[gid("obstacle")] == mujoco.mjtGeom.mjGEOM_CYLINDER
+  np.testing.assert_allclose(m.geom_size[gid("obstacle")][:2],
+                             [objs.OBSTACLE_RADIUS, objs.OBSTACLE_HALF_HEIGHT])
+  assert not any(_collides(m, a, b) for a in human for b in human)

@@ -29,11 +29,13 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
 
-# Contact bits: the humanoid does not collide with itself.
-HUMAN_CONTYPE, HUMAN_CONAFFINITY = 2, 1
-SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3
+# Contact bits (egokin.model.objects): a humanoid geom's contype is the floor
+# bit 2 plus the bits of the objects it may touch; its conaffinity 1 meets
+# the floor's contype only, so the humanoid does not collide with itself.
+HUMAN_CONAFFINITY = 1
 
 # Egocentric camera: in front of the eyes, pitched down like a head-mounted
 # camera, 90 degree vertical field of view.
@@ -204,8 +206,9 @@ def humanoid_body_element(root_pos=(0.0, 0.0, None),
                       axis=vec, **attrs)
     g = geoms[name]
     collides = collide_bodies is None or name in collide_bodies
+    contype = objs.human_contype(name)
     attrs = dict(name=name, type=g.type, size=_fmt(g.size),
-                 contype=str(HUMAN_CONTYPE if collides else 0),
+                 contype=str(contype if collides else 0),
                  conaffinity=str(HUMAN_CONAFFINITY if collides else 0),
                  material="humanoid")
     if g.fromto is not None:
@@ -220,7 +223,7 @@ def humanoid_body_element(root_pos=(0.0, 0.0, None),
       ET.SubElement(
           body, "geom", name=f"{name}_sole{k}", type="capsule",
           size=_fmt(sole.size), fromto=_fmt(sole.fromto), density="0",
-          contype=str(HUMAN_CONTYPE if collides else 0),
+          contype=str(contype if collides else 0),
           conaffinity=str(HUMAN_CONAFFINITY if collides else 0),
           group="3", rgba="0.3 0.3 0.3 1")
     if name == "Head":

@@ -11,8 +11,19 @@ platform weigh 40 kg and their chair is "fixed / very heavy"; a person can
 barely move them, so this loses little. The 1 kg push box is a free body
 (7 qpos, 6 qvel after the humanoid's) resting on the table top.
 
-The obstacle is a 16-sided convex prism rather than a MuJoCo cylinder: MJX has
-no box-cylinder collision, and the feet are boxes.
+The obstacle is a MuJoCo cylinder (MJX collides it with capsules; the feet's
+contacts go through sole capsules, and box-cylinder pairs are excluded).
+
+Contacts. MJX evaluates every candidate geom pair at every step (there is no
+dynamic broad phase), and the constraint solver's size follows the number of
+candidate contacts, so each object collides only with the humanoid bodies
+its interaction needs (`CONTACT_BODIES`) through its own contact bit
+(`CONTACT_BIT`): with all four objects in one model this cuts the constraint
+rows from 2,194 to the numbers in docs/BENCHMARKS.md. An object's geoms have
+contype = conaffinity = its bit; a humanoid geom's contype holds the bits of
+the objects it may touch (`human_contype`); the floor's conaffinity holds the
+push box's bit (the box may fall off its table); the table shares the box's
+bit (the box rests on it).
 """
 
 from __future__ import annotations
@@ -34,10 +45,35 @@ TABLE_HEIGHT = 0.72  # top surface above the floor
 TABLE_LEG_HALF = (0.06, 0.06)
 OBSTACLE_RADIUS = 0.279
 OBSTACLE_HALF_HEIGHT = 0.345
-OBSTACLE_SIDES = 16
 PLATFORM_HALF = (0.4, 0.4, 0.17)
 
-SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3
+SCENE_CONTYPE, SCENE_CONAFFINITY = 1, 3  # the floor (with the box bit below)
+HUMAN_CONTYPE = 2  # every humanoid geom: collides with the floor
+CONTACT_BIT = {"chair": 4, "box": 8, "obstacle": 16, "platform": 32}
+CONTACT_BODIES = {
+    # Sitting: seat and backrest against pelvis, thighs, back; shins.
+    "chair": ("Pelvis", "L_Hip", "R_Hip", "Torso", "Spine", "Chest",
+              "L_Knee", "R_Knee"),
+    # Pushing the box on its table: forearms and hands; hips at the edge.
+    "box": ("Pelvis", "L_Hip", "R_Hip", "L_Elbow", "R_Elbow", "L_Wrist",
+            "R_Wrist", "L_Hand", "R_Hand"),
+    # Walking around the obstacle: legs, hips, trunk, forearms.
+    "obstacle": ("Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee", "L_Ankle",
+                 "R_Ankle", "Torso", "Chest", "L_Elbow", "R_Elbow"),
+    # Stepping up: feet (soles), toes, shins.
+    "platform": ("L_Knee", "R_Knee", "L_Ankle", "R_Ankle", "L_Toe", "R_Toe"),
+}
+FLOOR_CONAFFINITY = SCENE_CONAFFINITY | CONTACT_BIT["box"]
+
+
+def human_contype(body: str) -> int:
+  """contype of a humanoid body's collision geoms: the floor bit plus the
+  bits of the objects whose `CONTACT_BODIES` include the body."""
+  bits = HUMAN_CONTYPE
+  for name, bodies in CONTACT_BODIES.items():
+    if body in bodies:
+      bits |= CONTACT_BIT[name]
+  return bits
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,28 +123,18 @@ def check_name(name: str) -> ObjectInfo:
   return OBJECTS[name]
 
 
-def _geom(parent, name, **attrs):
-  attrs.setdefault("contype", str(SCENE_CONTYPE))
-  attrs.setdefault("conaffinity", str(SCENE_CONAFFINITY))
-  return ET.SubElement(parent, "geom", name=name, **attrs)
-
-
-def _prism_vertices() -> np.ndarray:
-  a = np.linspace(0.0, 2 * np.pi, OBSTACLE_SIDES, endpoint=False)
-  ring = np.stack([OBSTACLE_RADIUS * np.cos(a), OBSTACLE_RADIUS * np.sin(a)], -1)
-  h = OBSTACLE_HALF_HEIGHT
-  return np.concatenate([np.c_[ring, -h * np.ones(len(a))],
-                         np.c_[ring, h * np.ones(len(a))]])
+def _geom(parent, name, obj, **attrs):
+  bit = str(CONTACT_BIT[obj])
+  return ET.SubElement(parent, "geom", name=name, contype=bit,
+                       conaffinity=bit, **attrs)
 
 
 def asset_elements() -> list[ET.Element]:
-  mesh = ET.Element("mesh", name="obstacle_prism",
-                    vertex=_fmt(_prism_vertices()))
   mats = [ET.Element("material", name=f"obj_{n}", rgba=rgba) for n, rgba in (
       ("chair", "0.55 0.35 0.2 1"), ("table", "0.45 0.42 0.38 1"),
       ("box", "0.85 0.6 0.2 1"), ("obstacle", "0.2 0.45 0.75 1"),
       ("platform", "0.5 0.55 0.5 1"))]
-  return [mesh, *mats]
+  return mats
 
 
 def object_bodies(name: str, pose) -> list[ET.Element]:
@@ -119,36 +145,38 @@ def object_bodies(name: str, pose) -> list[ET.Element]:
   if name == "chair":
     b = ET.Element("body", name="chair", mocap="true", pos=pos, quat=quat)
     sx, sy, sz = CHAIR_SEAT_HALF
-    _geom(b, "chair_seat", type="box", size=_fmt(CHAIR_SEAT_HALF),
+    _geom(b, "chair_seat", "chair", type="box", size=_fmt(CHAIR_SEAT_HALF),
           pos=_fmt((0, 0, sz)), material="obj_chair")
     # Backrest at the +y edge: a person sits facing -y of the chair frame.
     bx, by, bz = CHAIR_BACK_HALF
-    _geom(b, "chair_back", type="box", size=_fmt(CHAIR_BACK_HALF),
+    _geom(b, "chair_back", "chair", type="box", size=_fmt(CHAIR_BACK_HALF),
           pos=_fmt((0, sy - by, 2 * sz + bz)), material="obj_chair")
     return [b]
   if name == "box":
     t = ET.Element("body", name="table", mocap="true", pos=pos, quat=quat)
     tx, ty, tz = TABLE_TOP_HALF
-    _geom(t, "table_top", type="box", size=_fmt(TABLE_TOP_HALF),
+    _geom(t, "table_top", "box", type="box", size=_fmt(TABLE_TOP_HALF),
           pos=_fmt((0, 0, TABLE_HEIGHT - tz)), material="obj_table")
     leg_h = 0.5 * (TABLE_HEIGHT - 2 * tz)
-    _geom(t, "table_leg", type="box",
-          size=_fmt((*TABLE_LEG_HALF, leg_h)), pos=_fmt((0, 0, leg_h)),
-          material="obj_table")
+    # The leg is under the top, out of the interaction: visual only.
+    ET.SubElement(t, "geom", name="table_leg", type="box", contype="0",
+                  conaffinity="0", size=_fmt((*TABLE_LEG_HALF, leg_h)),
+                  pos=_fmt((0, 0, leg_h)), material="obj_table")
     # The box starts on the table top, above the base point.
     box_pos = p[:3] + np.array([0.0, 0.0, TABLE_HEIGHT + PUSH_BOX_HALF[2]])
     b = ET.Element("body", name="box", pos=_fmt(box_pos), quat=quat)
     ET.SubElement(b, "freejoint", name="box_root")
-    _geom(b, "box", type="box", size=_fmt(PUSH_BOX_HALF),
+    _geom(b, "box", "box", type="box", size=_fmt(PUSH_BOX_HALF),
           mass=_fmt([PUSH_BOX_MASS]), material="obj_box")
     return [t, b]
   if name == "obstacle":
     b = ET.Element("body", name="obstacle", mocap="true", pos=pos, quat=quat)
-    _geom(b, "obstacle", type="mesh", mesh="obstacle_prism",
+    _geom(b, "obstacle", "obstacle", type="cylinder",
+          size=_fmt((OBSTACLE_RADIUS, OBSTACLE_HALF_HEIGHT)),
           pos=_fmt((0, 0, OBSTACLE_HALF_HEIGHT)), material="obj_obstacle")
     return [b]
   b = ET.Element("body", name="platform", mocap="true", pos=pos, quat=quat)
-  _geom(b, "platform", type="box", size=_fmt(PLATFORM_HALF),
+  _geom(b, "platform", "platform", type="box", size=_fmt(PLATFORM_HALF),
         pos=_fmt((0, 0, PLATFORM_HALF[2])), material="obj_platform")
   return [b]
 

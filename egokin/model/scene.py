@@ -139,7 +139,7 @@ def scene_xml(objects: Sequence[str] = (),
                 castshadow="false")
   ET.SubElement(world, "geom", name="floor", type="plane", size="0 0 0.1",
                 material="floor", contype=str(objs.SCENE_CONTYPE),
-                conaffinity=str(objs.SCENE_CONAFFINITY))
+                conaffinity=str(objs.FLOOR_CONAFFINITY))
   ET.SubElement(world, "camera", name="third_person", mode="targetbody",
                 target="Pelvis", pos="2.5 2.5 1.8")
   world.append(humanoid.humanoid_body_element(
