@@ -34,6 +34,16 @@ Optional parts, detected with `hasattr`:
   `load_state(saved) -> State` rebuilds a state that steps
   exactly like the saved one. Both are written for one env; the trainer vmaps
   them.
+* Batched envs (e.g. `egokin.envs.grouped.GroupedImitationEnv`): an env with
+  `batched = True` is written for the WHOLE batch instead of one env and the
+  trainer calls it without vmap: an int attribute `num_envs`, `reset(keys
+  (num_envs, 2), sample_logits=None) -> State` and `step(state, actions
+  (num_envs, action_size), sample_logits=None) -> State`, whose obs / reward
+  / done / metrics / info leaves have the leading axis num_envs (`data` may
+  be any pytree, e.g. a tuple of sub-batches); `save_state` / `load_state`,
+  if present, take and return the whole batch too; `with_num_envs(n)` gives
+  the same env over n envs (for evaluation with `eval_envs`). All the rules
+  above hold per env (row).
 """
 
 from __future__ import annotations
@@ -75,6 +85,11 @@ class Env(Protocol):
 def supports_sampling(env: Any) -> bool:
   """True if `env` takes `sample_logits` and reports `info['start_slot']`."""
   return int(getattr(env, "num_starts", 0) or 0) > 0
+
+
+def is_batched(env: Any) -> bool:
+  """True if `env` takes and returns whole batches (no vmap by the trainer)."""
+  return bool(getattr(env, "batched", False))
 
 
 def supports_save_state(env: Any) -> bool:

@@ -4,7 +4,8 @@ Layout: DIR/ckpt_<iteration>/{state, config} (orbax `CheckpointManager`, step
 prefix 'ckpt'); orbax writes each step into a temporary folder and renames it
 when complete, so a crash never leaves a half-written `ckpt_<i>`. The config
 item is the `PPOConfig` as JSON. The env state is stored through
-`env.save_state` (vmapped over envs) when the env has it, and rebuilt with
+`env.save_state` (vmapped over envs; called once on the whole batch for a
+batched env, `env.batched`) when the env has it, and rebuilt with
 `env.load_state`; otherwise the whole batched `State` is stored.
 
 `StopRequest` turns SIGINT / SIGTERM into a flag the host loop polls, so it
@@ -21,20 +22,26 @@ from typing import Any
 import jax
 import orbax.checkpoint as ocp
 
-from egokin.envs.base import supports_save_state
+from egokin.envs.base import is_batched, supports_save_state
 
 STEP_PREFIX = "ckpt"
 
 
+def _batch_fn(env, fn):
+  return fn if is_batched(env) else jax.vmap(fn)
+
+
 def _to_saved(ts, env):
   if env is not None and supports_save_state(env):
-    return ts.replace(env_state=jax.vmap(env.save_state)(ts.env_state))
+    return ts.replace(
+        env_state=_batch_fn(env, env.save_state)(ts.env_state))
   return ts
 
 
 def _from_saved(saved, env):
   if env is not None and supports_save_state(env):
-    return saved.replace(env_state=jax.vmap(env.load_state)(saved.env_state))
+    return saved.replace(
+        env_state=_batch_fn(env, env.load_state)(saved.env_state))
   return saved
 
 

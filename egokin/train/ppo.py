@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from egokin.envs.base import State, supports_sampling
+from egokin.envs.base import State, is_batched, supports_sampling
 from egokin.policies.networks import PPONetworks, make_ppo_networks
 from egokin.train import sampling
 from egokin.train.config import PPOConfig
@@ -208,7 +208,8 @@ def make_rollout(env, policy_apply: Callable, unroll_length: int) -> Callable:
 
   Step t draws the actions with `jax.random.split(key, unroll_length)[t]`.
   `sample_logits` (num_starts,) is passed to every env.step (envs that do not
-  support sampling never see it).
+  support sampling never see it). A batched env (`env.batched`) steps the
+  whole batch itself; others are vmapped over envs.
   """
   takes_logits = supports_sampling(env)
 
@@ -217,11 +218,13 @@ def make_rollout(env, policy_apply: Callable, unroll_length: int) -> Callable:
       return env.step(state, action)
     return env.step(state, action, sample_logits=logits)
 
+  batch_step = (env_step if is_batched(env)
+                else jax.vmap(env_step, in_axes=(0, 0, None)))
+
   def rollout(policy_params, env_state: State, key, sample_logits=None):
     def body(state, k):
       action, log_prob = policy_apply(policy_params, state.obs, k)
-      nxt = jax.vmap(env_step, in_axes=(0, 0, None))(state, action,
-                                                    sample_logits)
+      nxt = batch_step(state, action, sample_logits)
       slot = (state.info["start_slot"] if "start_slot" in state.info
               else jnp.zeros(state.reward.shape, jnp.int32))
       tr = Transition(obs=state.obs, action=action, log_prob=log_prob,
@@ -340,12 +343,23 @@ def _uses_sampler(env, cfg: PPOConfig) -> bool:
   return cfg.use_sampler and supports_sampling(env)
 
 
+def reset_batch(env, keys: jax.Array) -> State:
+  """(B,) env states from keys (B, 2): the env's own batched reset when it
+  has one (`env.batched`, B must be its num_envs), else vmapped."""
+  if is_batched(env):
+    if int(env.num_envs) != keys.shape[0]:
+      raise ValueError(f"batched env built for num_envs = {env.num_envs}, "
+                       f"asked for {keys.shape[0]} envs")
+    return env.reset(keys)
+  return jax.vmap(env.reset)(keys)
+
+
 def make_train_state(key: jax.Array, env, cfg: PPOConfig) -> TrainState:
   """A fresh TrainState: a pure function of `key` (vmappable over seeds)."""
   networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
   k_params, k_env, k_train = jax.random.split(key, 3)
   params = networks.init(k_params)
-  env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs))
+  env_state = reset_batch(env, jax.random.split(k_env, cfg.num_envs))
   num_starts = int(env.num_starts) if _uses_sampler(env, cfg) else 1
   return TrainState(
       params=params, opt_state=make_optimizer(cfg).init(params),
@@ -454,14 +468,17 @@ def make_train(env, cfg: PPOConfig, num_iterations: int) -> Callable:
 def make_eval(env, cfg: PPOConfig) -> Callable:
   """evaluate(params, normaliser, key) -> metrics of a deterministic (mean
   action) run of cfg.eval_steps steps over cfg.eval_envs freshly reset envs
-  with uniform starts. Jitted."""
+  with uniform starts. Jitted. A batched env is evaluated as
+  `env.with_num_envs(cfg.eval_envs)`."""
+  if is_batched(env) and int(env.num_envs) != cfg.eval_envs:
+    env = env.with_num_envs(cfg.eval_envs)
   networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
   rollout = make_rollout(env, make_policy_apply(networks, cfg, True),
                          cfg.eval_steps)
 
   def evaluate(params, normaliser, key):
     k_reset, k_roll = jax.random.split(key)
-    state = jax.vmap(env.reset)(jax.random.split(k_reset, cfg.eval_envs))
+    state = reset_batch(env, jax.random.split(k_reset, cfg.eval_envs))
     _, traj = rollout((params, normaliser), state, k_roll)
     zeros = jnp.zeros((cfg.eval_envs,))
     _, _, stats = compute_episode_stats(traj.reward, traj.done,

@@ -9,7 +9,9 @@ checkpoints as `run.json`:
 
 `motions.synth` takes the arguments of `egokin.motion.synthesize_library`
 (n, seed, kinds, min_seconds, max_seconds). `env` takes the scalar fields of
-`ImitationConfig` and `objects`; `ppo` the fields of `PPOConfig`. Overrides
+`ImitationConfig`, `objects` and `grouped` (bool, default false: one MJX
+model per object group, `egokin.envs.grouped.GroupedImitationEnv`, instead
+of one model holding every object); `ppo` the fields of `PPOConfig`. Overrides
 `section.key=value` (e.g. `ppo.num_envs=16`, `env.fall_distance=0.4`) are
 type-checked; unknown keys are refused.
 """
@@ -21,6 +23,7 @@ import hashlib
 import json
 import os
 
+from egokin.envs.grouped import GroupedImitationEnv
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.io import atomic_write_json
 from egokin.motion import library as library_lib
@@ -39,6 +42,14 @@ class RunConfig:
 
   def to_dict(self) -> dict:
     return {"motions": self.motions, "env": self.env, "ppo": self.ppo.to_dict()}
+
+
+def _json_value(item: str, value: str):
+  try:
+    return json.loads(value)
+  except json.JSONDecodeError:
+    raise ValueError(f"--set {item!r}: expected a JSON value, e.g. "
+                     'env.grouped=true or env.objects=["chair"]') from None
 
 
 def load_run_config(path: str | None, overrides=()) -> RunConfig:
@@ -69,22 +80,33 @@ def load_run_config(path: str | None, overrides=()) -> RunConfig:
     if section == "ppo":
       ppo_sets.append(f"{name}={value}")
     elif section == "env":
-      env[name] = json.loads(value) if name == "objects" else value
+      env[name] = _json_value(item, value) if name in ("objects",
+                                                       "grouped") else value
     elif section == "motions":
       motions.setdefault("synth", {})[name] = json.loads(value)
     else:
       raise ValueError(f"--set {item!r}: unknown section {section!r}")
   ppo = ppo.replace_from_strings(ppo_sets)
   for name, value in env.items():
-    if name != "objects" and name not in _ENV_SCALARS:
+    if name not in ("objects", "grouped") and name not in _ENV_SCALARS:
       raise ValueError(f"env.{name}: unknown env setting; expected one of "
-                       f"{sorted(_ENV_SCALARS) + ['objects']}")
+                       f"{sorted(_ENV_SCALARS) + ['grouped', 'objects']}")
+  if not isinstance(env.get("grouped", False), bool):
+    raise TypeError(f"{path or 'run config'}: env.grouped must be true or "
+                    f"false, got {env['grouped']!r}")
   return RunConfig(motions=motions, env=env, ppo=ppo)
+
+
+def is_grouped(env: dict) -> bool:
+  """The run config's env.grouped switch (default false)."""
+  return bool(env.get("grouped", False))
 
 
 def make_env_config(env: dict) -> ImitationConfig:
   kwargs = {}
   for name, value in env.items():
+    if name == "grouped":
+      continue
     if name == "objects":
       kwargs[name] = tuple(value)
     else:
@@ -121,6 +143,16 @@ def load_motions(spec: dict):
   raise ValueError("motions: expected {'path': LIB.npz} or {'synth': {...}}")
 
 
+def make_train_env(cfg: RunConfig, library):
+  """The training env of a run over `library` (its train clips): an
+  `ImitationEnv`, or with env.grouped a `GroupedImitationEnv` over
+  ppo.num_envs envs."""
+  env_cfg = make_env_config(cfg.env)
+  if is_grouped(cfg.env):
+    return GroupedImitationEnv(library, env_cfg, num_envs=cfg.ppo.num_envs)
+  return ImitationEnv(library, env_cfg)
+
+
 def run(cfg: RunConfig, out_dir: str, resume=None, split: str = "train"):
   """Builds the env on the train split and trains; see `egokin.train.loop`."""
   from egokin.train.loop import train
@@ -128,7 +160,7 @@ def run(cfg: RunConfig, out_dir: str, resume=None, split: str = "train"):
   idx = lib.indices(split)
   if idx.size == 0:  # tiny libraries may have no test clip; train on all
     idx = list(range(lib.num_clips))
-  env = ImitationEnv(lib.subset(idx), make_env_config(cfg.env))
+  env = make_train_env(cfg, lib.subset(idx))
   os.makedirs(out_dir, exist_ok=True)
   atomic_write_json(os.path.join(out_dir, "run.json"), cfg.to_dict())
   return train(env, cfg.ppo, out_dir, resume=resume)

@@ -45,12 +45,17 @@ def _run_config(run_dir: str):
   return uhc_run.load_run_config(run_json)
 
 
-def _train_env(cfg, lib, scene=None) -> ImitationEnv:
-  """The training env of a run: the checkpoint's shapes are its shapes."""
+def _train_env(cfg, lib, scene=None):
+  """The training env of a run: the checkpoint's shapes are its shapes (a
+  grouped run's env state is stored per group, so its template is the
+  grouped env; `scene` is then unused)."""
   train_idx = lib.indices("train")
-  return ImitationEnv(
-      lib.subset(train_idx if train_idx.size else np.arange(lib.num_clips)),
-      uhc_run.make_env_config(cfg.env), scene=scene)
+  train_lib = lib.subset(train_idx if train_idx.size
+                         else np.arange(lib.num_clips))
+  if uhc_run.is_grouped(cfg.env):
+    return uhc_run.make_train_env(cfg, train_lib)
+  return ImitationEnv(train_lib, uhc_run.make_env_config(cfg.env),
+                      scene=scene)
 
 
 def restore_run(run_dir: str, library=None, scene=None):
