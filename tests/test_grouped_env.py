@@ -240,6 +240,21 @@ def test_save_load_round_trip(genv, reset_state):
     np.testing.assert_array_equal(a.mocap_pos, b.mocap_pos)
 
 
+def test_eval_traces_with_its_own_env_count(genv):
+  # make_eval resizes a batched env to eval_envs (traced, not compiled).
+  from egokin.policies import make_ppo_networks
+  from egokin.train import PPOConfig
+  from egokin.train.normalize import init_normalizer
+  from egokin.train.ppo import make_eval
+  cfg = PPOConfig(**dict(TINY, eval_envs=6, eval_steps=2))
+  params = make_ppo_networks(genv.observation_size, genv.action_size,
+                             cfg).init(jax.random.PRNGKey(0))
+  out = jax.eval_shape(make_eval(genv, cfg), params,
+                       init_normalizer(genv.observation_size),
+                       jax.random.PRNGKey(1))
+  assert out["eval/reward"].shape == () and genv.num_envs == N_ENVS
+
+
 # Training (slow: one MJX step compile per group) ----------------------------
 
 TINY = dict(num_envs=N_ENVS, unroll_length=2, num_minibatches=2,
