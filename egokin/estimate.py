@@ -24,6 +24,7 @@ object trajectories; `estimate_video` runs the whole chain from a video file
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -87,23 +88,28 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
 
 
 def _step_fn(models: Models):
-  """Jitted (carry, q, qd, inputs_next) -> (carry, target, ctrl, wrench)."""
-  policy, cfg = models.policy, models.kin_cfg
+  """Jitted (params, uhc, carry, q, qd, inputs_next) -> (carry, target,
+  ctrl, wrench); one compilation per policy (cached)."""
+  return _jitted_step(models.policy)
 
-  def f(params, uhc, carry, q, v, inputs_next):
-    c_t = ac.agent_centric_input(q, inputs_next, cfg)
+
+@functools.lru_cache(maxsize=8)
+def _jitted_step(policy):
+  cfg = policy.cfg
+
+  def f(params, uhc, carry, qv, inputs, t):
+    # One host -> device transfer (qv: qpos and qvel) and one back (out) per
+    # frame; the take's inputs stay on the device, indexed here.
+    q, v = qv[:C.NQ], qv[C.NQ:]
+    nxt = {k: x[t + 1] for k, x in inputs.items()}
+    nxt["cam_pose_prev"] = inputs["cam_pose"][t]
+    c_t = ac.agent_centric_input(q, nxt, cfg)
     carry, mean = policy.step(params, carry, c_t)
     target = ac.integrate(q, mean, getattr(cfg, "dt", ac.DT))
     ctrl, wrench = uhc_control(uhc, q, v, target)
-    return carry, target, ctrl, wrench
+    return carry, jnp.concatenate([ctrl, wrench, target])
   return jax.jit(f)
 
-
-def _frame(inputs: Mapping[str, np.ndarray], t: int) -> dict:
-  out = {k: np.asarray(v)[t] for k, v in inputs.items()
-         if k not in ("cam_pose_prev",)}
-  out["cam_pose_prev"] = np.asarray(inputs["cam_pose"])[max(t - 1, 0)]
-  return out
 
 
 def main_object(inputs: Mapping[str, np.ndarray]) -> str | None:
@@ -130,11 +136,20 @@ def _place_object(m, d, scene, name: str | None, pose: np.ndarray) -> None:
     d.mocap_quat[k] = pose[3:]
 
 
+def with_prev_camera(inputs: Mapping[str, Any]) -> dict[str, Any]:
+  """inputs plus `cam_pose_prev` (T, 7): the camera pose one frame earlier
+  (frame 0's own at t = 0), as the init model's context needs."""
+  out = dict(inputs)
+  cam = np.asarray(inputs["cam_pose"])
+  out["cam_pose_prev"] = np.concatenate([cam[:1], cam[:-1]])
+  return out
+
+
 def initial_pose(models: Models, inputs: Mapping[str, np.ndarray]):
   """pi_init's first pose (76,) and velocity (75,) for a take's inputs."""
   q0, v0 = jax.jit(models.policy.initial_state)(
-      models.params, {k: jnp.asarray(v) for k, v in inputs.items()
-                      if k != "cam_pose_prev"})
+      models.params, {k: jnp.asarray(v) for k, v in
+                      with_prev_camera(inputs).items()})
   return np.asarray(q0, np.float64), np.asarray(v0, np.float64)
 
 
@@ -181,18 +196,19 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   if progress:
     from tqdm.auto import tqdm  # pylint: disable=import-outside-toplevel
     frames = tqdm(frames, desc="estimate", unit="frame")
+  dev_inputs = {k: jnp.asarray(v) for k, v in inputs.items()
+                if k != "cam_pose_prev"}
   for t in frames:
-    carry, tgt, ctrl, wrench = step(
-        models.params, models.uhc, carry,
-        jnp.asarray(d.qpos[:C.NQ], jnp.float32),
-        jnp.asarray(d.qvel[:C.NV], jnp.float32), _frame(inputs, t + 1))
-    physics.mujoco_policy_step(m, d, np.asarray(ctrl, np.float64),
-                               np.asarray(wrench, np.float64),
+    qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
+    carry, out = step(models.params, models.uhc, carry, qv, dev_inputs, t)
+    out = np.asarray(out, np.float64)
+    tgt = out[C.NU + 6:]
+    physics.mujoco_policy_step(m, d, out[:C.NU], out[C.NU:C.NU + 6],
                                root_body=root)
     if not np.all(np.isfinite(d.qpos)):
       raise FloatingPointError(f"estimate_take: the simulation diverged at "
                                f"frame {t + 1}")
-    qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], np.asarray(tgt)
+    qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], tgt
     obj[t + 1] = _object_pose(m, d, scene, name)
   return {"qpos": qpos, "target": target, "obj_pose": obj,
           "object": name or ""}

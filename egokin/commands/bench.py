@@ -92,6 +92,28 @@ def _common(p):
   p.add_argument("--json", help="write the results here")
 
 
+def _estimate(args) -> int:
+  from egokin.bench import estimate as bench_estimate
+  from egokin.io import atomic_write_json
+  models = None
+  if args.kinpoly:
+    from egokin import estimate
+    models = estimate.load_models(args.kinpoly, args.uhc)
+  r = bench_estimate.run(args.frames, args.repeats, args.batch, models,
+                         overrides=args.set)
+  print(f"# {r['machine']}  {r['date']}  {r['frames']} frames, models "
+        f"{r['models']}")
+  print(f"C MuJoCo single take: pipeline {r['cpu_pipeline_fps']:.0f} "
+        f"frames/s, bare physics {r['cpu_bare_physics_fps']:.0f} frames/s, "
+        f"pipeline / physics time {r['pipeline_over_physics']:.2f}")
+  if "batched_fps" in r:
+    print(f"MJX batched ({r['batch']} takes): {r['batched_fps']:.0f} "
+          f"frames/s (compile {r['batched_compile_s']:.0f} s)")
+  if args.json:
+    atomic_write_json(args.json, r)
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("bench", help="benchmarks (docs/BENCHMARKS.md)")
   sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
@@ -113,3 +135,17 @@ def register(subparsers) -> None:
   _common(pa)
   pa.set_defaults(func=_parity)
   bench_uhc.register(sub)
+  pe = sub.add_parser("estimate", help="estimation frames/s: C MuJoCo "
+                      "single take vs bare physics; MJX batched")
+  pe.add_argument("--frames", type=int, default=300)
+  pe.add_argument("--repeats", type=int, default=3)
+  pe.add_argument("--batch", type=int, default=0,
+                  help="also time MJX batched estimation of this many takes")
+  pe.add_argument("--kinpoly", help="a trained kinematic-policy run "
+                  "(default: FACTS-size networks at their initial weights)")
+  pe.add_argument("--uhc", help="with --kinpoly: the UHC (default shipped)")
+  pe.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                  help="KinPolicyConfig override of the untrained default "
+                  "policy, e.g. step_gru=512")
+  pe.add_argument("--json", help="write the results here")
+  pe.set_defaults(func=_estimate)

@@ -53,7 +53,7 @@ class DynaTrainConfig:
   num_envs: int = 256
   unroll_length: int = 40
   num_minibatches: int = 4
-  ppo_epochs: int = 10
+  ppo_epochs: int = 10  # 0: supervised updates only (ablation)
   sl_epochs: int = 10
   init_batch: int = 64  # ground-truth windows per pi_init step
   init_length: int = 80
@@ -79,7 +79,7 @@ class DynaTrainConfig:
   eval_every: int = 0
 
   def __post_init__(self):
-    for f in ("num_envs", "unroll_length", "num_minibatches", "ppo_epochs",
+    for f in ("num_envs", "unroll_length", "num_minibatches",
               "init_batch", "init_length", "total_iterations",
               "checkpoint_every", "keep_checkpoints", "max_episode_steps"):
       if getattr(self, f) < 1:
@@ -88,9 +88,12 @@ class DynaTrainConfig:
     if (self.num_envs * self.unroll_length) % self.num_minibatches:
       raise ValueError("DynaTrainConfig: num_envs * unroll_length must be "
                        "divisible by num_minibatches")
-    if self.sl_epochs < 0 or self.eval_every < 0:
-      raise ValueError("DynaTrainConfig: sl_epochs and eval_every must be "
-                       ">= 0")
+    if self.sl_epochs < 0 or self.eval_every < 0 or self.ppo_epochs < 0:
+      raise ValueError("DynaTrainConfig: ppo_epochs, sl_epochs and "
+                       "eval_every must be >= 0")
+    if self.ppo_epochs == 0 and self.sl_epochs == 0:
+      raise ValueError("DynaTrainConfig: ppo_epochs and sl_epochs are both 0 "
+                       "(nothing would train)")
 
   @property
   def batch_size(self) -> int:
@@ -305,9 +308,13 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
              "adv": flat(adv), "target": flat(vs),
              "mask": flat(1.0 - traj.truncation), "qpos": flat(traj.qpos),
              "gt_next": flat(traj.gt_next)}
-    (step_params, vp, o_p, o_v, _), ppo_m = epochs(
-        ppo_mb, (ts.params["step"], ts.value_params, ts.opt_policy,
-                 ts.opt_value, ts.params), batch, k_ppo, cfg.ppo_epochs)
+    if cfg.ppo_epochs:  # 0: the "supervised part only" ablation (Table 2)
+      (step_params, vp, o_p, o_v, _), ppo_m = epochs(
+          ppo_mb, (ts.params["step"], ts.value_params, ts.opt_policy,
+                   ts.opt_value, ts.params), batch, k_ppo, cfg.ppo_epochs)
+    else:
+      step_params, vp, o_p, o_v, ppo_m = (ts.params["step"], ts.value_params,
+                                          ts.opt_policy, ts.opt_value, {})
     params = {**ts.params, "step": step_params}
     metrics = dict(ppo_m)
     o_s = ts.opt_sl

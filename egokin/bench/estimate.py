@@ -1,0 +1,139 @@
+"""`egokin bench estimate`: estimation frames/s, single take on C MuJoCo.
+
+Times the test-time loop of `egokin.estimate.estimate_take` (per frame: T_AC,
+the per-step GRU + MLP, T_finite, the UHC MLP, one jitted call; then 15 C
+MuJoCo physics steps at 450 Hz) against the bare physics of the same frames
+(the same 15 substeps per frame with the PD targets held), in the same
+process, after compilation. Speed does not depend on the weights, so the
+networks are the FACTS sizes at their initial values unless trained runs
+are given (`--kinpoly`, `--uhc`).
+
+MJX batched estimation (`estimate.make_batch_estimator`): frames/s over B
+takes at once, on the default JAX device (`--batch`; skipped with 0).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections import namedtuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from egokin import estimate, physics
+from egokin.model import build_scene
+from egokin.model import smpl_constants as C
+from egokin.motion import synthesize_library
+from egokin.policies import kinematic as kin
+from egokin.policies import uhc as uhc_lib
+from egokin.policies.networks import make_ppo_networks
+from egokin.train.config import PPOConfig
+from egokin.train.normalize import init_normalizer
+
+
+def default_models(seed: int = 0, overrides=()) -> estimate.Models:
+  """FACTS-size kinematic policy (or `KinPolicyConfig` overrides such as
+  "step_gru=512") and UHC at their initial weights."""
+  from egokin import config_json  # pylint: disable=import-outside-toplevel
+  cfg_k = config_json.replace_from_strings(kin.KinPolicyConfig(), overrides)
+  policy = kin.make_kinematic_policy(cfg_k)
+  params = policy.init(jax.random.PRNGKey(seed))
+  cfg = PPOConfig()
+  nets = make_ppo_networks(661, C.NU + 6, cfg)
+  ts = namedtuple("TS", "params normaliser")(
+      nets.init(jax.random.PRNGKey(seed + 1)), init_normalizer(661))
+  return estimate.Models(policy=policy, params=params,
+                         uhc=uhc_lib.from_train_state(ts, cfg),
+                         source={"kinpoly": "initial weights, "
+                                 + (", ".join(overrides) or "FACTS sizes"),
+                                 "uhc": "initial weights (FACTS sizes)"})
+
+
+def take_inputs(lib, clip: int, feature_dim: int, seed: int = 0) -> dict:
+  """Inputs of a library clip: ground-truth head as camera, random features."""
+  n = int(lib.lengths[clip])
+  rng = np.random.default_rng(seed)
+  one_hot = np.zeros((n, 4), np.float32)
+  if int(lib.action_id[clip]) < 4:
+    one_hot[:, int(lib.action_id[clip])] = 1.0
+  return {"features": rng.standard_normal((n, feature_dim)).astype(np.float32),
+          "cam_pose": np.asarray(lib.head_pose[clip, :n]),
+          "obj_pose": np.asarray(lib.obj_pose[clip, :n]),
+          "obj_class": np.full((n,), int(lib.obj_class[clip]), np.int32),
+          "action": one_hot}
+
+
+def bare_physics(scene, qpos: np.ndarray, frames: int) -> float:
+  """Seconds for `frames` policy steps of C MuJoCo physics alone."""
+  m = scene.model
+  d = mujoco.MjData(m)
+  d.qpos[:C.NQ] = qpos
+  mujoco.mj_forward(m, d)
+  ctrl, wrench = qpos[7:].copy(), np.zeros(6)
+  root = int(scene.ids.pelvis)
+  t0 = time.perf_counter()
+  for _ in range(frames):
+    physics.mujoco_policy_step(m, d, ctrl, wrench, root_body=root)
+  return time.perf_counter() - t0
+
+
+def run(frames: int = 300, repeats: int = 3, batch: int = 0,
+        models: estimate.Models | None = None, seed: int = 0,
+        overrides=()) -> dict:
+  models = default_models(seed, overrides) if models is None else models
+  lib = synthesize_library(1, seed=seed, kinds=("sit",),
+                           min_seconds=frames / 30.0 + 0.1,
+                           max_seconds=frames / 30.0 + 0.1)
+  inputs = take_inputs(lib, 0, models.kin_cfg.feature_dim, seed)
+  inputs = {k: v[:frames] for k, v in inputs.items()}
+  n = inputs["cam_pose"].shape[0]
+  scene = build_scene(["chair"])
+  q0 = np.asarray(lib.qpos[0, 0], np.float64)
+  estimate.estimate_take(models, {k: v[:3] for k, v in inputs.items()},
+                         qpos0=q0, scene=scene)  # compile
+  pipe, bare = [], []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    estimate.estimate_take(models, inputs, qpos0=q0, scene=scene)
+    pipe.append(time.perf_counter() - t0)
+    bare.append(bare_physics(scene, q0, n - 1))
+  t_pipe, t_bare = float(np.median(pipe)), float(np.median(bare))
+  out = {"machine": f"{platform.machine()} {jax.devices()[0].device_kind}",
+         "date": time.strftime("%Y-%m-%d"), "frames": n - 1,
+         "models": models.source,
+         "cpu_pipeline_fps": (n - 1) / t_pipe,
+         "cpu_bare_physics_fps": (n - 1) / t_bare,
+         "pipeline_over_physics": t_pipe / t_bare}
+  if batch:
+    out.update(_batched(models, lib, inputs, batch, n))
+  return out
+
+
+def _batched(models, lib, inputs, batch: int, n: int) -> dict:
+  from egokin.envs.dyna import DynaConfig, DynaEnv
+  take = {k: jnp.asarray(v)[None] for k, v in inputs.items()}
+  take["cam_pose_prev"] = jnp.concatenate(
+      [take["cam_pose"][:, :1], take["cam_pose"][:, :-1]], 1)
+  env = DynaEnv(lib.subset([0]), {k: v[:, :lib.max_len] for k, v in take.items()}
+                if take["cam_pose"].shape[1] == lib.max_len else
+                _pad(take, lib.max_len), models.uhc, models.kin_cfg,
+                DynaConfig(objects=("chair",)))
+  runner = estimate.make_batch_estimator(env, models, n - 1)
+  clips = jnp.zeros(batch, jnp.int32)
+  q0 = jnp.broadcast_to(lib.qpos[0, 0], (batch, C.NQ))
+  t0 = time.perf_counter()
+  jax.block_until_ready(runner(models.params, clips, q0))
+  compile_s = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  jax.block_until_ready(runner(models.params, clips, q0))
+  t = time.perf_counter() - t0
+  return {"batch": batch, "batched_fps": batch * (n - 1) / t,
+          "batched_compile_s": compile_s}
+
+
+def _pad(take, length):
+  return {k: jnp.concatenate([v, jnp.repeat(v[:, -1:], length - v.shape[1], 1)],
+                             1) for k, v in take.items()}

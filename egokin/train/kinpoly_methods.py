@@ -1,0 +1,161 @@
+"""The kinematic policies as `egokin report` methods (Tables 1 and 2).
+
+    egokin report ... --checkpoint kinpoly-dyna=RUN --checkpoint kinpoly-sl=RUN
+
+Table 1 ("main"):
+  kinpoly-sl     the supervised policy (Alg. 1), kinematic closed loop from
+                 pi_init (no physics: no S_inter)
+  kinpoly-dyna   the dynamics-regulated policy (Alg. 2), closed loop with the
+                 UHC on C MuJoCo (`egokin.estimate.estimate_take`)
+Table 2 ("ablation"):
+  sl+uhc         the supervised policy's kinematic estimate, then tracked by
+                 the UHC (physics as post-processing only)
+  dyna-sl-only   Alg. 2 with the supervised updates only (a dyna run trained
+                 with ppo_epochs=0), closed loop with the UHC
+  dyna-no-camera Alg. 2 without the camera-trajectory input (a run whose
+                 policy has use_camera=false)
+  dyna-full      the full method (the kinpoly-dyna run)
+
+Defaults are the shipped runs under assets/kinpoly/ (sl, dyna, dyna_sl_only,
+dyna_nocam) and assets/uhc; a missing one makes the method "skipped" with
+the reason. Every method reads only the take's observations: features,
+`cam_pose` (else `head_pose` for the authors' data), the estimated
+`obj_pose`, `obj_class` and `action_one_hot`.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), "assets")
+DEFAULTS = {"kinpoly-sl": os.path.join(ASSETS, "kinpoly", "sl"),
+            "kinpoly-dyna": os.path.join(ASSETS, "kinpoly", "dyna"),
+            "sl+uhc": os.path.join(ASSETS, "kinpoly", "sl"),
+            "dyna-sl-only": os.path.join(ASSETS, "kinpoly", "dyna_sl_only"),
+            "dyna-no-camera": os.path.join(ASSETS, "kinpoly", "dyna_nocam"),
+            "dyna-full": os.path.join(ASSETS, "kinpoly", "dyna")}
+
+
+def take_inputs(inputs) -> dict[str, np.ndarray]:
+  """The policy's (T, ...) inputs of a report take (`TakeInputs`)."""
+  take = inputs.take
+  features = (inputs.features if inputs.features is not None
+              else take.get("of_features"))
+  cam = np.asarray(take["cam_pose"] if "cam_pose" in take
+                   else take["head_pose"], np.float32)
+  n = cam.shape[0]
+  obj = take.get("obj_pose")
+  obj = np.zeros((n, 7), np.float32) if obj is None else \
+      np.asarray(obj, np.float32)[:, :7]
+  out = {"cam_pose": cam, "obj_pose": obj,
+         "obj_class": np.full((n,), int(take.get("obj_class", -1)), np.int32),
+         "action": np.asarray(take.get("action_one_hot", np.zeros((n, 4))),
+                              np.float32)}
+  if features is not None:
+    out["features"] = np.asarray(features, np.float32)
+  return out
+
+
+def _unavailable(name: str, path: str, e: Exception):
+  from egokin.report import methods  # pylint: disable=import-outside-toplevel
+  return methods.MethodUnavailable(
+      f"no {name} run at {path} ({type(e).__name__}: {e}); pass "
+      f"--checkpoint {name}=RUN")
+
+
+def _kinematic_rollout(policy, params, inputs: dict) -> np.ndarray:
+  import jax  # pylint: disable=import-outside-toplevel
+  import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+  from egokin.estimate import with_prev_camera  # pylint: disable=import-outside-toplevel
+  from egokin.policies import kinematic as kin  # pylint: disable=import-outside-toplevel
+  x = {k: jnp.asarray(v) for k, v in with_prev_camera(inputs).items()}
+  q0 = policy.initial_pose(params, x)
+  return np.asarray(jax.jit(lambda p, q, i: kin.rollout(policy, p, q, i))(
+      params, q0, x))
+
+
+def _sl(name: str, with_uhc: bool):
+  def factory(checkpoint: str | None):
+    # pylint: disable=import-outside-toplevel
+    from egokin.estimate import main_object
+    from egokin.report import methods
+    from egokin.train import kinpoly_sl
+    # pylint: enable=import-outside-toplevel
+    path = checkpoint or DEFAULTS[name]
+    try:
+      policy, params, _ = kinpoly_sl.load_kinpoly(path)
+    except (FileNotFoundError, ValueError, KeyError) as e:
+      raise _unavailable(name, path, e) from None
+    checkpoints = (path,)
+    uhc = None
+    if with_uhc:
+      from egokin.policies import uhc as uhc_lib  # pylint: disable=import-outside-toplevel
+      try:
+        uhc = uhc_lib.load_uhc()
+      except (FileNotFoundError, ValueError, KeyError) as e:
+        raise _unavailable("uhc", uhc_lib.DEFAULT_DIR, e) from None
+      checkpoints += (uhc_lib.DEFAULT_DIR,)
+
+    def predict(inputs) -> dict[str, Any]:
+      x = take_inputs(inputs)
+      q = _kinematic_rollout(policy, params, x)
+      if uhc is None:
+        return {"qpos": q, "obj_pose": None, "fell": None, "resets": 0}
+      from egokin.report import replay  # pylint: disable=import-outside-toplevel
+      obj = main_object(x)
+      out = replay.simulate(uhc, q, obj, x["obj_pose"] if obj else None)
+      return {"qpos": out["qpos"], "obj_pose": out["obj_pose"],
+              "fell": out["fell"], "resets": 0}
+
+    return methods.Method(
+        name, predict, checkpoints=checkpoints,
+        table="ablation" if with_uhc else "main", simulated=with_uhc,
+        description=("supervised kinematic policy, then tracked by the UHC "
+                     "(physics as post-processing)" if with_uhc else
+                     "supervised kinematic policy (Alg. 1), kinematic"))
+  return factory
+
+
+def _dyna(name: str, table: str, description: str):
+  def factory(checkpoint: str | None):
+    # pylint: disable=import-outside-toplevel
+    from egokin import estimate
+    from egokin.report import methods
+    # pylint: enable=import-outside-toplevel
+    path = checkpoint or DEFAULTS[name]
+    try:
+      models = estimate.load_models(path)
+    except (FileNotFoundError, ValueError, KeyError) as e:
+      raise _unavailable(name, path, e) from None
+
+    def predict(inputs) -> dict[str, Any]:
+      x = take_inputs(inputs)
+      out = estimate.estimate_take(models, x)
+      obj = out["obj_pose"] if out["object"] else None
+      return {"qpos": out["qpos"], "obj_pose": obj, "fell": None,
+              "resets": 0}
+
+    return methods.Method(name, predict,
+                          checkpoints=(path, models.source["uhc"]),
+                          table=table, simulated=True,
+                          description=description)
+  return factory
+
+
+def register_methods(register) -> None:
+  """Called by `egokin.report.methods.load_plugins`."""
+  register("kinpoly-sl", _sl("kinpoly-sl", with_uhc=False))
+  register("kinpoly-dyna", _dyna(
+      "kinpoly-dyna", "main", "dynamics-regulated kinematic policy (Alg. 2) "
+      "closed loop with the UHC"))
+  register("sl+uhc", _sl("sl+uhc", with_uhc=True))
+  register("dyna-sl-only", _dyna(
+      "dyna-sl-only", "ablation", "Alg. 2 with the supervised updates only"))
+  register("dyna-no-camera", _dyna(
+      "dyna-no-camera", "ablation", "Alg. 2 without the camera trajectory"))
+  register("dyna-full", _dyna("dyna-full", "ablation",
+                              "Alg. 2, full (as kinpoly-dyna)"))

@@ -1,0 +1,59 @@
+"""Kinematic policies as report methods; the estimation benchmark's pieces."""
+
+import jax
+import numpy as np
+import pytest
+
+from egokin.policies import kinematic as kin
+from egokin.report import methods
+from egokin.train import kinpoly_methods as km
+
+
+def _take(n=6, cls=0):
+  head = np.tile(np.array([0.0, 0.0, 1.6, 1.0, 0.0, 0.0, 0.0], np.float32),
+                 (n, 1))
+  one_hot = np.zeros((n, 4), np.float32)
+  one_hot[:, 0] = 1.0
+  return {"head_pose": head, "obj_pose": np.tile(
+      np.array([1.0, 0, 0, 1, 0, 0, 0], np.float32), (n, 1)),
+          "obj_class": cls, "action_one_hot": one_hot}
+
+
+def test_take_inputs_uses_observations_only():
+  x = km.take_inputs(methods.TakeInputs("sit-1", _take(),
+                                        features=np.ones((6, 8))))
+  assert set(x) == {"cam_pose", "obj_pose", "obj_class", "action",
+                    "features"}
+  np.testing.assert_array_equal(x["obj_class"], 0)
+  assert x["cam_pose"].shape == (6, 7) and x["features"].shape == (6, 8)
+  x = km.take_inputs(methods.TakeInputs("walk-1", dict(_take(), obj_pose=None,
+                                                       obj_class=-1)))
+  np.testing.assert_array_equal(x["obj_pose"], 0.0)
+  assert "features" not in x
+
+
+def test_kinematic_rollout_equals_the_policy_loop():
+  cfg = kin.KinPolicyConfig(use_features=False, step_gru=8, step_mlp=(8,),
+                            init_gru=8, init_mlp=(8,))
+  policy = kin.make_kinematic_policy(cfg)
+  params = policy.init(jax.random.PRNGKey(0))
+  x = km.take_inputs(methods.TakeInputs("sit-1", _take()))
+  q = km._kinematic_rollout(policy, params, x)  # noqa: SLF001
+  assert q.shape == (6, 76) and np.all(np.isfinite(q))
+  # Step by step with predict_next from the init pose.
+  from egokin.estimate import with_prev_camera
+  inputs = {k: np.asarray(v) for k, v in with_prev_camera(x).items()}
+  q_t = np.asarray(policy.initial_pose(params, inputs))
+  np.testing.assert_allclose(q[0], q_t, atol=1e-5)
+  h = policy.initial_carry(params)
+  for t in range(5):
+    nxt = {k: v[t + 1] for k, v in inputs.items()}
+    h, q_t, _ = policy.predict_next(params, h, q_t, nxt)
+    np.testing.assert_allclose(q[t + 1], q_t, atol=1e-4)
+
+
+def test_missing_runs_are_skipped_with_the_reason(tmp_path):
+  methods.load_plugins()
+  for name in ("kinpoly-sl", "kinpoly-dyna", "sl+uhc", "dyna-no-camera"):
+    with pytest.raises(methods.MethodUnavailable, match="--checkpoint"):
+      methods.make_method(name, str(tmp_path / "none"))
