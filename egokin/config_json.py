@@ -182,8 +182,10 @@ def _replace_one(cfg, path: list[str], raw: str, item: str):
   return dataclasses.replace(cfg, **{name: value})
 
 
-def load_json(cls, path: str | os.PathLike):
-  """Reads a (partial) config of type `cls` from a JSON file."""
+def read_json_object(path: str | os.PathLike, what: str = "config"
+                     ) -> dict[str, Any]:
+  """The JSON object in a config file; clear errors for a missing file,
+  invalid JSON or a non-object."""
   path = os.fspath(path)
   if not os.path.isfile(path):
     raise FileNotFoundError(f"{path}: no such config file")
@@ -193,9 +195,15 @@ def load_json(cls, path: str | os.PathLike):
   except json.JSONDecodeError as e:
     raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
   if not isinstance(d, dict):
-    raise eio.FileFormatError(f"{path}: expected a JSON object of "
-                              f"{cls.__name__} fields")
-  return from_dict(cls, d, path)
+    raise eio.FileFormatError(f"{path}: expected a JSON object of {what} "
+                              "fields")
+  return d
+
+
+def load_json(cls, path: str | os.PathLike):
+  """Reads a (partial) config of type `cls` from a JSON file."""
+  return from_dict(cls, read_json_object(path, cls.__name__),
+                   os.fspath(path))
 
 
 def save_json(path: str | os.PathLike, cfg) -> None:

@@ -98,3 +98,31 @@ def test_load_errors_name_the_file_and_key(setup, tmp_path):
   np.savez(tmp_path / "uhc.npz", **arrays)
   with pytest.raises(KeyError, match="normaliser/m2"):
     uhc_lib.load_uhc(str(tmp_path))
+
+
+def test_eval_reads_a_shipped_controller_dir(setup, tmp_path):
+  """`egokin eval uhc --checkpoint DIR` on a save_uhc directory: the run's
+  motions come from the provenance; the mujoco backend plays every clip."""
+  from egokin.train import uhc as uhc_run
+  from egokin.train import uhc_eval
+  _, _, cfg, _, _, _, uhc = setup
+  spec = {"synth": {"n": 2, "seed": 3, "kinds": ["walk", "crouch"],
+                    "min_seconds": 1, "max_seconds": 1}}
+  run = uhc_run.RunConfig(motions=spec, env={"objects": [],
+                                             "residual_force_scale": 50.0,
+                                             "residual_force_limit": 30.0},
+                          ppo=cfg)
+  shipped = uhc_lib.UHC(**{**uhc.__dict__, "info": (("provenance", json.dumps(
+      {"run": run.to_dict(), "iteration": 12})),)})
+  uhc_lib.save_uhc(str(tmp_path), shipped)
+  policy = uhc_eval.load_policy(str(tmp_path), split="train")
+  assert policy.iteration == 12
+  assert policy.env.cfg.residual_force_limit == 30.0
+  result = uhc_eval.evaluate(policy, "mujoco")
+  clips = result["clips"]
+  assert len(clips) == policy.env.library.num_clips
+  assert all(c["frames"] >= 1 and np.isfinite(c["mpjpe"]) for c in clips)
+  (tmp_path / "uhc.json").write_text(json.dumps(dict(
+      json.loads((tmp_path / "uhc.json").read_text()), info={})))
+  with pytest.raises(ValueError, match="provenance"):
+    uhc_eval.load_policy(str(tmp_path), split="train")

@@ -29,7 +29,6 @@ the training std (so both kinds count alike).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import typing
 from collections.abc import Iterable, Mapping, Sequence
@@ -129,17 +128,8 @@ def save_config(path: str, config: FeatureConfig) -> None:
 
 def load_config(path: str) -> FeatureConfig:
   """Reads a FeatureConfig JSON (a full or partial set of fields)."""
-  if not os.path.isfile(path):
-    raise FileNotFoundError(f"{path}: no such config file")
-  try:
-    with open(path, encoding="utf-8") as f:
-      d = json.load(f)
-  except json.JSONDecodeError as e:
-    raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
-  if not isinstance(d, dict):
-    raise eio.FileFormatError(f"{path}: expected a JSON object of config "
-                              "fields")
-  return FeatureConfig.from_dict(d, path)
+  from egokin.config_json import read_json_object  # pylint: disable=import-outside-toplevel
+  return FeatureConfig.from_dict(read_json_object(path), path)
 
 
 def _parse_value(text: str, annotation: Any, key: str) -> Any:

@@ -70,6 +70,19 @@ def restore_run(run_dir: str, library=None, scene=None):
   return restored[0], cfg
 
 
+def _eval_env(cfg, library, split: str, where: str):
+  """(evaluation env, whole library): the env plays the split's clips of the
+  run's motions (or `library`) with the run's objects, episodes as long as
+  the longest clip; the training env's template needs the whole library."""
+  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
+  idx = lib.indices(split)
+  if idx.size == 0:
+    raise ValueError(f"{where}: the motion library has no '{split}' clips")
+  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
+                                max_episode_steps=lib.max_len + 1)
+  return ImitationEnv(lib.subset(idx), env_cfg), lib
+
+
 def _load_shipped(path: str, library, split: str) -> Policy:
   """A controller saved by `egokin.policies.uhc.save_uhc` (e.g. assets/uhc),
   on the motions of the run it was exported from (or `library`)."""
@@ -86,13 +99,7 @@ def _load_shipped(path: str, library, split: str) -> Policy:
     run = prov["run"]
     cfg = uhc_run.RunConfig(motions=run["motions"], env=run["env"],
                             ppo=cfg.ppo.from_dict(run["ppo"]))
-  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
-  idx = lib.indices(split)
-  if idx.size == 0:
-    raise ValueError(f"{path}: the motion library has no '{split}' clips")
-  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
-                                max_episode_steps=lib.max_len + 1)
-  env = ImitationEnv(lib.subset(idx), env_cfg)
+  env, _ = _eval_env(cfg, library, split, path)
 
   def act(obs):
     if uhc.normalize_observations:
@@ -109,13 +116,7 @@ def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
       os.path.isfile(os.path.join(run_dir, "uhc.json")):
     return _load_shipped(run_dir, library, split)
   cfg = _run_config(run_dir)
-  lib = library if library is not None else uhc_run.load_motions(cfg.motions)
-  idx = lib.indices(split)
-  if idx.size == 0:
-    raise ValueError(f"{run_dir}: the motion library has no '{split}' clips")
-  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
-                                max_episode_steps=lib.max_len + 1)
-  env = ImitationEnv(lib.subset(idx), env_cfg)
+  env, lib = _eval_env(cfg, library, split, run_dir)
   ts, _ = restore_run(run_dir, lib, scene=env.scene)
   ppo = cfg.ppo
   networks = make_ppo_networks(env.observation_size, env.action_size, ppo)
