@@ -40,7 +40,8 @@ from egokin.model import build_scene
 from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
-from egokin.policies.uhc import UHC, load_uhc, uhc_control
+from egokin.policies import fast
+from egokin.policies.uhc import UHC, load_uhc, uhc_control, uhc_controls
 
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), "assets")
@@ -88,28 +89,48 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
 
 
 def _step_fn(models: Models):
-  """Jitted (params, uhc, carry, q, qd, inputs_next) -> (carry, target,
-  ctrl, wrench); one compilation per policy (cached)."""
-  return _jitted_step(models.policy)
+  """Jitted (packed, carry, qv, inputs, t) -> (carry, out): one frame of the
+  closed loop, compiled once per policy and UHC settings (cached)."""
+  u = models.uhc
+  return _jitted_step(models.policy, (u.normalize_observations, u.obs_clip,
+                                      u.activation, u.residual_force_scale,
+                                      u.residual_force_limit, u.hidden_sizes))
+
+
+_PACKED: dict[int, tuple[Models, Any]] = {}
+
+
+def _packed(models: Models):
+  """The transposed weights of `egokin.policies.fast` (cached per Models)."""
+  hit = _PACKED.get(id(models))
+  if hit is None or hit[0] is not models:
+    if len(_PACKED) > 8:
+      _PACKED.clear()
+    hit = (models, (fast.pack_step(models.params), fast.pack_uhc(models.uhc),
+                    models.uhc))
+    _PACKED[id(models)] = hit
+  return hit[1]
 
 
 @functools.lru_cache(maxsize=8)
-def _jitted_step(policy):
+def _jitted_step(policy, uhc_static):
+  del uhc_static  # the cache key: the UHC's static fields
   cfg = policy.cfg
 
-  def f(params, uhc, carry, qv, inputs, t):
+  def f(packed, carry, qv, inputs, t):
     # One host -> device transfer (qv: qpos and qvel) and one back (out) per
     # frame; the take's inputs stay on the device, indexed here.
+    p_step, p_uhc, uhc = packed
     q, v = qv[:C.NQ], qv[C.NQ:]
     nxt = {k: x[t + 1] for k, x in inputs.items()}
     nxt["cam_pose_prev"] = inputs["cam_pose"][t]
     c_t = ac.agent_centric_input(q, nxt, cfg)
-    carry, mean = policy.step(params, carry, c_t)
+    carry, mean = fast.step(p_step, cfg, carry, c_t)
     target = ac.integrate(q, mean, getattr(cfg, "dt", ac.DT))
-    ctrl, wrench = uhc_control(uhc, q, v, target)
+    action = fast.uhc_action(p_uhc, uhc, q, v, target)
+    ctrl, wrench = uhc_controls(uhc, action, target)
     return carry, jnp.concatenate([ctrl, wrench, target])
   return jax.jit(f)
-
 
 
 def main_object(inputs: Mapping[str, np.ndarray]) -> str | None:
@@ -184,7 +205,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   _place_object(m, d, scene, name, pose0)
   d.ctrl[:] = qpos0[7:]
   mujoco.mj_forward(m, d)
-  step = _step_fn(models)
+  step, packed = _step_fn(models), _packed(models)
   carry = models.policy.initial_carry(models.params)
   qpos = np.zeros((n, C.NQ))
   target = np.zeros((n, C.NQ))
@@ -200,7 +221,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
                 if k != "cam_pose_prev"}
   for t in frames:
     qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
-    carry, out = step(models.params, models.uhc, carry, qv, dev_inputs, t)
+    carry, out = step(packed, carry, qv, dev_inputs, t)
     out = np.asarray(out, np.float64)
     tgt = out[C.NU + 6:]
     physics.mujoco_policy_step(m, d, out[:C.NU], out[C.NU:C.NU + 6],

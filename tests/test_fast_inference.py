@@ -1,0 +1,35 @@
+"""The transposed-weight inference path equals the Flax modules."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from egokin.bench import estimate as bench_estimate
+from egokin.policies import agent_centric as ac
+from egokin.policies import fast
+from egokin.policies import uhc as uhc_lib
+
+
+def test_fast_step_and_uhc_equal_the_modules():
+  models = bench_estimate.default_models(
+      seed=3, overrides=("step_gru=32", "step_mlp=16,8", "init_gru=8",
+                         "init_mlp=8"))
+  policy, params, uhc = models.policy, models.params, models.uhc
+  # Non-trivial input statistics and a non-zero carry.
+  d = policy.input_size
+  k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(0), 4)
+  params["step"]["mean"] = 0.1 * jax.random.normal(k1, (d,))
+  params["step"]["std"] = jnp.exp(0.3 * jax.random.normal(k2, (d,)))
+  c_t = jax.random.normal(k3, (d,))
+  h = 0.5 * jax.random.normal(k4, (32,))
+  h_want, a_want = policy.step(params, h, c_t)
+  h_got, a_got = fast.step(fast.pack_step(params), policy.cfg, h, c_t)
+  np.testing.assert_allclose(h_got, h_want, rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(a_got, a_want, rtol=1e-5, atol=1e-5)
+  assert a_got.shape == (ac.ACTION_SIZE,)
+  q = jnp.zeros(76).at[2].set(0.93).at[3].set(1.0).at[10].set(0.3)
+  v = 0.1 * jnp.ones(75)
+  target = ac.integrate(q, a_want)
+  want = uhc_lib.uhc_action(uhc, q, v, target)
+  got = fast.uhc_action(fast.pack_uhc(uhc), uhc, q, v, target)
+  np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
