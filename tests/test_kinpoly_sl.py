@@ -375,9 +375,10 @@ def test_cli(takes, tmp_path, capsys):
   assert rc == 0
   assert [json.loads(r)["step"] for r in open(
       os.path.join(out, "metrics.jsonl"))] == [1, 2, 3]
+  # Alg. 2 starts from a supervised run: without --init it says so.
   rc = cli.main(["train", "kinpoly", "--stage", "dyna", "--data", path,
                  "--out", out])
-  assert rc == 2 and "not available yet" in capsys.readouterr().err
+  assert rc == 2 and "needs --init SL_RUN" in capsys.readouterr().err
   rc = cli.main(["train", "kinpoly", "--data", path, "--out", out,
                  "--set", "bogus=1"])
   assert rc == 2 and "unknown KinSLConfig key" in capsys.readouterr().err
