@@ -41,7 +41,7 @@ from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
 from egokin.policies import fast
-from egokin.policies.uhc import UHC, load_uhc, uhc_control, uhc_controls
+from egokin.policies.uhc import UHC, load_uhc, uhc_controls
 
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), "assets")
@@ -247,9 +247,10 @@ def _object_pose(m, d, scene, name) -> np.ndarray:
 
 def make_batch_estimator(env, models: Models, num_steps: int):
   """Jitted MJX estimator over takes of a `DynaEnv` (the same policy
-  functions as `estimate_take`): (clips (B,), qpos0 (B, 76)) -> simulated
-  qpos (B, num_steps + 1, 76) and kinematic targets."""
-  policy, uhc = models.policy, models.uhc
+  functions as `estimate_take`; the env's UHC, `DynaEnv.simulate`):
+  (clips (B,), qpos0 (B, 76)) -> simulated qpos (B, num_steps + 1, 76) and
+  kinematic targets."""
+  policy = models.policy
   step_v = jax.vmap(policy.step, (None, 0, 0))
 
   def run(params, clips, qpos0):
@@ -260,14 +261,7 @@ def make_batch_estimator(env, models: Models, num_steps: int):
     def body(c, _):
       s, h = c
       h, mean = step_v(params, h, s.obs)
-      q = s.data.qpos[:, :C.NQ]
-      tgt = jax.vmap(env.kinematic_target)(q, mean)
-      d = s.data
-      ctrl, wrench = jax.vmap(uhc_control, (None, 0, 0, 0))(
-          uhc, q, d.qvel[:, :C.NV], tgt)
-      d = jax.vmap(lambda d, c_, w: physics.mjx_policy_step(
-          env.mx, d, c_, w, root_body=int(env.scene.ids.pelvis),
-          n_substeps=env.cfg.physics.n_substeps))(d, ctrl, wrench)
+      d, tgt = jax.vmap(env.simulate)(s.data, mean)
       frame = jnp.minimum(s.info["frame"] + 1,
                           env.library.lengths[s.info["clip"]] - 1)
       obs = jax.vmap(env.observe)(d.qpos[:, :C.NQ], s.info["clip"], frame)

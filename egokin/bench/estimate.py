@@ -117,10 +117,8 @@ def _batched(models, lib, inputs, batch: int, n: int) -> dict:
   take = {k: jnp.asarray(v)[None] for k, v in inputs.items()}
   take["cam_pose_prev"] = jnp.concatenate(
       [take["cam_pose"][:, :1], take["cam_pose"][:, :-1]], 1)
-  env = DynaEnv(lib.subset([0]), {k: v[:, :lib.max_len] for k, v in take.items()}
-                if take["cam_pose"].shape[1] == lib.max_len else
-                _pad(take, lib.max_len), models.uhc, models.kin_cfg,
-                DynaConfig(objects=("chair",)))
+  env = DynaEnv(lib.subset([0]), _pad(take, lib.max_len), models.uhc,
+                models.kin_cfg, DynaConfig(objects=("chair",)))
   runner = estimate.make_batch_estimator(env, models, n - 1)
   clips = jnp.zeros(batch, jnp.int32)
   q0 = jnp.broadcast_to(lib.qpos[0, 0], (batch, C.NQ))
@@ -135,5 +133,7 @@ def _batched(models, lib, inputs, batch: int, n: int) -> dict:
 
 
 def _pad(take, length):
-  return {k: jnp.concatenate([v, jnp.repeat(v[:, -1:], length - v.shape[1], 1)],
-                             1) for k, v in take.items()}
+  """(1, T, ...) inputs cut or padded (last frame repeated) to `length`."""
+  return {k: jnp.concatenate(
+      [v[:, :length], jnp.repeat(v[:, -1:], max(length - v.shape[1], 0), 1)],
+      1) for k, v in take.items()}

@@ -53,7 +53,7 @@ from egokin.policies.uhc import UHC, uhc_control
 
 
 @dataclasses.dataclass(frozen=True)
-class DynaRewardConfig:
+class DynaRewardConfig(rewards.RewardTerms):
   """(weight, scale k) per Eq. 3 term (FACTS, Kinematic policy)."""
 
   head_position: tuple[float, float] = (0.15, 45.0)
@@ -62,9 +62,6 @@ class DynaRewardConfig:
   kin_body_position: tuple[float, float] = (0.2, 50.0)
   gt_pose: tuple[float, float] = (0.2, 5.0)
   gt_angular_velocity: tuple[float, float] = (0.1, 0.005)
-
-  def terms(self) -> dict[str, tuple[float, float]]:
-    return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,15 +190,21 @@ class DynaEnv:
   def kinematic_target(self, qpos_h, action):
     return ac.integrate(qpos_h, action, getattr(self.kin_cfg, "dt", ac.DT))
 
-  def step(self, state: State, action: jnp.ndarray) -> State:
-    info, lib = state.info, self.library
-    clip, frame = info["clip"], info["frame"]
-    q, v = state.data.qpos[:C.NQ], state.data.qvel[:C.NV]
+  def simulate(self, data, action):
+    """(data after one policy step, kinematic target (76,)): the target
+    integrated from the simulated pose, followed by the UHC in MJX."""
+    q, v = data.qpos[:C.NQ], data.qvel[:C.NV]
     target = self.kinematic_target(q, action)
     ctrl, wrench = uhc_control(self.uhc, q, v, target)
     data = physics.mjx_policy_step(
-        self.mx, state.data, ctrl, wrench, root_body=self._root_body,
+        self.mx, data, ctrl, wrench, root_body=self._root_body,
         n_substeps=self.cfg.physics.n_substeps)
+    return data, target
+
+  def step(self, state: State, action: jnp.ndarray) -> State:
+    info, lib = state.info, self.library
+    clip, frame = info["clip"], info["frame"]
+    data, target = self.simulate(state.data, action)
     frame1 = jnp.minimum(frame + 1, lib.lengths[clip] - 1)
     q1, v1 = data.qpos[:C.NQ], data.qvel[:C.NV]
     diverged = physics.diverged(data.qpos, data.qvel)

@@ -14,8 +14,16 @@ import jax.numpy as jnp
 from egokin import rotations as rot
 
 
+class RewardTerms:
+  """Mixin of a frozen dataclass of (weight, scale k) fields, one per term:
+  `terms()` maps each field name to its pair, in field order."""
+
+  def terms(self) -> dict[str, tuple[float, float]]:
+    return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
 @dataclasses.dataclass(frozen=True)
-class RewardConfig:
+class RewardConfig(RewardTerms):
   """(weight, scale k) per term, FACTS values."""
 
   joint_rotation: tuple[float, float] = (0.3, 2.0)
@@ -23,9 +31,6 @@ class RewardConfig:
   end_effectors: tuple[float, float] = (0.45, 5.0)
   center_of_mass: tuple[float, float] = (0.1, 100.0)
   residual_force: tuple[float, float] = (0.05, 1.0)
-
-  def terms(self) -> dict[str, tuple[float, float]]:
-    return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 def joint_rotation_distance(sim_local: jnp.ndarray,
