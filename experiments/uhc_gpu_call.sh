@@ -25,8 +25,10 @@ if [ -n "${PACK:-}" ]; then
   # The controller alone (a few MB: what assets/uhc ships) and a quick MJX
   # evaluation on the test split (EVAL_S seconds at most).
   python3 -m egokin.cli export uhc --run "$RUN" --out "$PACK/uhc_asset"
-  timeout "${EVAL_S:-120}" python3 -m egokin.cli eval uhc --checkpoint "$RUN" \
-    --split test --backend mjx --json "$PACK/eval_mjx.json" || true
+  if [ "${EVAL_S:-120}" -gt 0 ]; then  # EVAL_S=0: no evaluation
+    timeout "${EVAL_S:-120}" python3 -m egokin.cli eval uhc --checkpoint "$RUN" \
+      --split test --backend mjx --json "$PACK/eval_mjx.json" || true
+  fi
   tar czf - -C "$(dirname "$RUN")" "$(basename "$RUN")" \
     | split -b 15m - "$PACK/uhc_run.tgz.part-"
   ls -la "$PACK"

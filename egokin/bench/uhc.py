@@ -41,12 +41,23 @@ def device_memory_gib() -> float | None:
 
 def make_env(objects=(), clips: int = 8, seed: int = 0, kinds=DEFAULT_KINDS,
              min_seconds: float = 4.0, max_seconds: float = 8.0,
-             config: ImitationConfig | None = None) -> ImitationEnv:
-  """An ImitationEnv on a small synthetic library (objects: scene objects)."""
+             config: ImitationConfig | None = None, grouped: bool = False,
+             num_envs: int | None = None):
+  """An ImitationEnv on a small synthetic library (objects: scene objects).
+
+  With `grouped`, a `GroupedImitationEnv` over `num_envs` envs instead (one
+  MJX model per object group, as `env.grouped` in a run config); its clips
+  then need kinds with objects (sit, push, step, avoid) to fill the groups.
+  """
   lib = synthesize_library(clips, seed, kinds=tuple(kinds),
                            min_seconds=min_seconds, max_seconds=max_seconds)
   cfg = dataclasses.replace(config or ImitationConfig(),
                             objects=tuple(objects))
+  if grouped:
+    from egokin.envs.grouped import GroupedImitationEnv
+    if num_envs is None:
+      raise ValueError("make_env(grouped=True) needs num_envs")
+    return GroupedImitationEnv(lib, cfg, num_envs=num_envs)
   return ImitationEnv(lib, cfg)
 
 

@@ -30,12 +30,25 @@ def _run(args) -> int:
   from egokin.train.config import PPOConfig
   objects = tuple(o for o in args.objects.split(",") if o)
   base = PPOConfig(unroll_length=args.unroll).replace_from_strings(args.set)
-  env = uhc.make_env(objects, clips=args.clips)
+  kinds = (tuple(k for k in args.kinds.split(",") if k) if args.kinds
+           else uhc.DEFAULT_KINDS)
+  if args.grouped and args.brax:
+    raise SystemExit("egokin bench uhc: --brax runs Brax's PPO on one MJX "
+                     "model; it does not take --grouped")
+
+  def make(n):
+    return uhc.make_env(objects, clips=args.clips, kinds=kinds,
+                        grouped=args.grouped, num_envs=n)
+
+  env = None if args.grouped else make(None)
   header = {"device": bp.device_name(),
             "date": datetime.date.today().isoformat(), "objects": objects,
+            "kinds": kinds, "grouped": args.grouped,
             "clips": args.clips, "iterations": args.iterations,
-            "physics": dataclasses.asdict(env.cfg.physics)}
+            "physics": dataclasses.asdict(
+                (env or make(64)).cfg.physics)}
   print(f"# {header['device']}  {header['date']}  objects={list(objects)}  "
+        f"grouped={args.grouped} kinds={list(kinds)} "
         f"unroll={base.unroll_length} minibatches={base.num_minibatches} "
         f"epochs={base.num_epochs}", flush=True)
   rows = []
@@ -48,8 +61,10 @@ def _run(args) -> int:
 
   for n in [int(t) for t in args.envs.split(",") if t]:
     cfg = dataclasses.replace(base, num_envs=n)
+    env_n = make(n) if args.grouped else env
     if not args.skip_egokin:
-      emit(uhc.bench_egokin(env, cfg, iterations=args.iterations))
+      emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations),
+            "grouped": args.grouped})
     if args.brax:
       try:
         emit(uhc.bench_brax(env, cfg, iterations=args.iterations))
@@ -78,6 +93,11 @@ def register(sub) -> None:
                  help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",
                  help="scene objects, e.g. chair,box,obstacle,platform")
+  p.add_argument("--kinds", default="",
+                 help="motion kinds of the clips (default: walk,run,crouch,"
+                      "step); e.g. sit,push,step,avoid,walk with --objects")
+  p.add_argument("--grouped", action="store_true",
+                 help="one MJX model per object group (env.grouped)")
   p.add_argument("--clips", type=int, default=8,
                  help="clips in the synthetic library")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
