@@ -7,7 +7,7 @@ import dataclasses
 import datetime
 import json
 
-from egokin.commands import bench_uhc
+from egokin.commands import bench_contacts, bench_sweep, bench_uhc
 
 
 def _ints(text: str) -> list[int]:
@@ -135,6 +135,8 @@ def register(subparsers) -> None:
   _common(pa)
   pa.set_defaults(func=_parity)
   bench_uhc.register(sub)
+  bench_contacts.register(sub)
+  bench_sweep.register(sub)
   pe = sub.add_parser("estimate", help="estimation frames/s: C MuJoCo "
                       "single take vs bare physics; MJX batched")
   pe.add_argument("--frames", type=int, default=300)

@@ -133,7 +133,7 @@ class _TracedStdNetworks(PPONetworks):
 # The vmapped run -------------------------------------------------------------
 
 
-def _stack_members(members: list[dict]) -> dict[str, jnp.ndarray]:
+def stack_members(members: list[dict]) -> dict[str, jnp.ndarray]:
   out = {}
   for name in members[0]:
     values = [m[name] for m in members]
@@ -171,7 +171,7 @@ def run_sweep(env, cfg: PPOConfig, members: list[dict], num_iterations: int):
   axis, metrics dict name -> (M, num_iterations) numpy)."""
   check_members(env, members)
   train = jax.jit(jax.vmap(make_sweep_train(env, cfg, num_iterations)))
-  ts, metrics = train(_stack_members(members))
+  ts, metrics = train(stack_members(members))
   return ts, {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
 
 
