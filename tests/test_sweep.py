@@ -1,6 +1,9 @@
 """Sweeps: a vmapped 2x2 grid on the toy env, via the CLI, vs members alone."""
 
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -71,3 +74,57 @@ def test_cli_sweep_members_differ_and_equal_alone(tmp_path):
     got = by_member(k)[3]
     want = np.asarray(v, dtype=float)
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+# Runs in a fresh interpreter pinned to 2 CPUs before jax starts, so XLA's
+# intra-op pool has 2 threads on any machine. Prints one JSON line.
+_INIT_SCRIPT = r"""
+import json, os
+os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:2])
+import jax, numpy as np
+from egokin.envs import PointTracking
+from egokin.train import PPOConfig, make_train_state
+from egokin.train.ppo import make_ppo_networks
+
+env = PointTracking()
+cfg = PPOConfig(**TINY)
+keys = jax.random.split(jax.random.PRNGKey(0), 2)
+net = make_ppo_networks(env.observation_size, env.action_size, cfg)
+init = jax.jit(net.init)
+alone = [init(k) for k in keys]
+same = lambda batched, i, a: jax.tree.map(
+    lambda x, y: np.testing.assert_array_equal(x[i], y), batched, a)
+batched = jax.jit(jax.vmap(net.init))(keys)
+# What make_sweep_train runs first for every member.
+ts = jax.jit(jax.vmap(lambda k: make_train_state(k, env, cfg)))(keys)
+for i, k in enumerate(keys):
+  same(batched, i, alone[i])
+  same(ts.params, i, init(jax.random.split(k, 3)[0]))
+w = lambda p: np.asarray(p["value"]["params"]["hidden_2"]["kernel"])
+print(json.dumps({"members_differ": float(np.abs(w(alone[0])
+                                                 - w(alone[1])).max()),
+                  "count": np.asarray(ts.normaliser.count).tolist()}))
+"""
+
+
+@pytest.mark.timeout(300)
+def test_vmapped_init_does_not_hang_on_two_cpus():
+  # jaxlib 0.10's CPU QR splits a batched call (the orthogonal init of a
+  # layer of 64 x 64 or more) into tasks on XLA's pool and blocks a pool
+  # thread until they are done: vmapped over 2 keys, the 4 QRs of these 3
+  # hidden layers of 64 (policy and value) blocked both threads of a
+  # 2-thread pool (hung 4 / 4 tries; (64, 64): 1 / 3; (48, 48): never).
+  # Each key is now initialised unbatched, exactly as in a single run.
+  tiny = dict(TINY, policy_hidden_sizes=(64, 64, 64),
+              value_hidden_sizes=(64, 64, 64))
+  env = dict(os.environ, JAX_PLATFORMS="cpu", OPENBLAS_NUM_THREADS="1")
+  try:
+    proc = subprocess.run(
+        [sys.executable, "-c", f"TINY = {tiny!r}\n" + _INIT_SCRIPT], env=env,
+        capture_output=True, text=True, timeout=240)
+  except subprocess.TimeoutExpired:
+    pytest.fail("vmapped init / make_train_state hung (> 240 s)")
+  assert proc.returncode == 0, proc.stderr[-4000:]
+  res = json.loads(proc.stdout.strip().splitlines()[-1])
+  assert res["members_differ"] > 0.1  # two seeds, two inits
+  assert res["count"] == [0.0, 0.0]

@@ -67,10 +67,20 @@ class PPONetworks:
   value_module: MLP
 
   def init(self, key: jax.Array) -> Params:
-    kp, kv = jax.random.split(key)
-    x = jnp.zeros((1, self.obs_size))
-    return {"policy": self.policy_module.init(kp, x),
-            "value": self.value_module.init(kv, x)}
+    """Params from `key`. Under `jax.vmap` over keys (seeds of a sweep) the
+    keys are initialised one after another (`sequential_vmap`, a lax.map),
+    each exactly as unbatched: on CPU, jaxlib 0.10's LAPACK kernels split a
+    batched QR (the orthogonal init of a layer of >= ~64 x 64) into tasks
+    on XLA's intra-op thread pool and block a pool thread until they are
+    done, so the policy's and value's batched QRs running at once can
+    block every thread of a small pool (2 cores) and deadlock."""
+    @jax.custom_batching.sequential_vmap
+    def init_one(key):
+      kp, kv = jax.random.split(key)
+      x = jnp.zeros((1, self.obs_size))
+      return {"policy": self.policy_module.init(kp, x),
+              "value": self.value_module.init(kv, x)}
+    return init_one(key)
 
   def policy_mean(self, params: Params, obs: jnp.ndarray) -> jnp.ndarray:
     return self.policy_module.apply(params["policy"], obs)
