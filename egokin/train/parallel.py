@@ -47,14 +47,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from egokin.policies.networks import make_ppo_networks
-from egokin.train import sampling
 from egokin.train.config import PPOConfig
-from egokin.train.normalize import RunningStats, normalize
-from egokin.train.ppo import (PPOBatch, TrainState, _flatten, _uses_sampler,
-                              compute_episode_stats, compute_gae,
-                              make_optimizer, make_policy_apply, make_rollout,
-                              make_train_state, make_update)
+from egokin.train.ppo import TrainState, make_train_state, make_train_step
+from egokin.train.ppo import update_normalizer_across  # noqa: F401 (public)
 
 AXIS = "data"
 _PER_ENV = ("env_state", "episode_return", "episode_length")
@@ -147,115 +142,19 @@ def unstack(ts: TrainState) -> TrainState:
       for f in dataclasses.fields(ts)})
 
 
-# Cross-device statistics ------------------------------------------------------
-
-
-def update_normalizer_across(stats: RunningStats, batch: jnp.ndarray,
-                             axis_name: str) -> RunningStats:
-  """`update_normalizer` with `batch` (..., size) sharded over `axis_name`:
-  the merged statistics equal one update with every device's samples
-  (psum of counts and sums, then of squared deviations from the global
-  batch mean; Chan et al.'s merge with the running statistics)."""
-  x = batch.reshape(-1, stats.mean.shape[0]).astype(jnp.float32)
-  n_b = jax.lax.psum(jnp.asarray(x.shape[0], jnp.float32), axis_name)
-  mean_b = jax.lax.psum(jnp.sum(x, axis=0), axis_name) / n_b
-  m2_b = jax.lax.psum(jnp.sum((x - mean_b) ** 2, axis=0), axis_name)
-  n = stats.count + n_b
-  delta = mean_b - stats.mean
-  frac = n_b / jnp.maximum(n, 1.0)
-  return RunningStats(count=n, mean=stats.mean + delta * frac,
-                      m2=stats.m2 + m2_b + delta ** 2 * stats.count * frac)
-
-
-def _gather_envs(x, axis_name):
-  """(T, n) per device -> (T, N) with every device's envs (device order)."""
-  return jax.lax.all_gather(x, axis_name, axis=1, tiled=True)
-
-
 # The per-device iteration -----------------------------------------------------
 
 
 def make_local_train_step(env, cfg: PPOConfig, num_devices: int,
                           axis_name: str = AXIS) -> Callable:
   """step(TrainState of ONE device, n envs) -> (TrainState, metrics), to be
-  mapped over `axis_name` (shard_map or vmap). `cfg` is the run's config
-  (num_envs = N total). Metrics are the same on every device except
-  `grad_norm_local/*` (the device's own gradient norms before the mean)."""
-  lcfg = local_config(cfg, num_devices)
-  networks = make_ppo_networks(env.observation_size, env.action_size, lcfg)
-  update = make_update(networks, make_optimizer(lcfg), lcfg, axis_name)
-  rollout = make_rollout(env, make_policy_apply(networks, lcfg),
-                         lcfg.unroll_length)
-  use_sampler = _uses_sampler(env, lcfg)
-  tau, mix = lcfg.sampler_temperature, lcfg.sampler_uniform_mix
-  pmean = lambda x: jax.lax.pmean(x, axis_name)
-
-  def norm(stats, obs):
-    return (normalize(stats, obs, lcfg.obs_clip)
-            if lcfg.normalize_observations else obs)
-
-  def step(ts: TrainState):
-    idx = jax.lax.axis_index(axis_name)
-    key, k_roll, k_update = jax.random.split(ts.key, 3)
-    k_roll = jax.random.fold_in(k_roll, idx)
-    k_update = jax.random.fold_in(k_update, idx)
-    logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
-    env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
-                              k_roll, logits)
-    normaliser = (update_normalizer_across(ts.normaliser, traj.obs, axis_name)
-                  if lcfg.normalize_observations else ts.normaliser)
-    values = networks.value(ts.params, norm(normaliser, traj.obs))
-    bootstrap = networks.value(ts.params, norm(normaliser, env_state.obs))
-    vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
-                          traj.truncation, lcfg.gamma, lcfg.lam)
-    batch = PPOBatch(obs=traj.obs, action=traj.action,
-                     old_log_prob=traj.log_prob, old_value=values, target=vs,
-                     advantage=adv, mask=1.0 - traj.truncation)
-    params, opt_state, metrics = update(
-        ts.params, ts.opt_state, jax.tree.map(_flatten, batch), normaliser,
-        k_update)
-
-    sampler = ts.sampler
-    if use_sampler:
-      if lcfg.sampler_mode == "value":
-        scores, mask = values, traj.first
-      else:
-        scores, mask = traj.truncation, traj.done
-      g = lambda x: _gather_envs(x, axis_name)
-      sampler = sampling.update_sampler(sampler, g(traj.start_slot),
-                                        g(scores), g(mask), lcfg.sampler_decay)
-      metrics.update(sampling.sampler_summary(sampler, tau, mix))
-
-    ep_ret, ep_len, _ = compute_episode_stats(
-        traj.reward, traj.done, traj.truncation, ts.episode_return,
-        ts.episode_length)
-    _, _, ep_metrics = compute_episode_stats(*[
-        _gather_envs(x, axis_name) for x in (traj.reward, traj.done,
-                                             traj.truncation)],
-        *[jax.lax.all_gather(x, axis_name, tiled=True)
-          for x in (ts.episode_return, ts.episode_length)])
-    metrics.update(ep_metrics)
-    metrics.update({f"env/{k}": pmean(jnp.mean(v))
-                    for k, v in traj.metrics.items()})
-    adv_mean = pmean(jnp.mean(adv))
-    metrics.update({
-        "rollout/reward": pmean(jnp.mean(traj.reward)),
-        "rollout/value": pmean(jnp.mean(values)),
-        "rollout/advantage_std": jnp.sqrt(jnp.maximum(
-            pmean(jnp.mean(adv ** 2)) - adv_mean ** 2, 0.0)),
-        "rollout/truncated_frac": pmean(jnp.mean(traj.truncation)),
-        "policy/entropy": networks.entropy(),
-        "policy/action_abs": pmean(jnp.mean(jnp.abs(traj.action))),
-        "normalizer/count": normaliser.count,
-    })
-    new = TrainState(params=params, opt_state=opt_state,
-                     normaliser=normaliser, sampler=sampler,
-                     env_state=env_state, key=key,
-                     iteration=ts.iteration + 1, episode_return=ep_ret,
-                     episode_length=ep_len)
-    return new, metrics
-
-  return step
+  mapped over `axis_name` (shard_map or vmap): `ppo.make_train_step` of the
+  per-device config with that axis (`update_normalizer_across` merges the
+  normaliser). `cfg` is the run's config (num_envs = N total). Metrics are
+  the same on every device except `grad_norm_local/*` (the device's own
+  gradient norms before the mean)."""
+  return make_train_step(env, local_config(cfg, num_devices),
+                         axis_name=axis_name)
 
 
 def make_sharded_train_step(env, cfg: PPOConfig,

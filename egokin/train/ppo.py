@@ -374,8 +374,25 @@ def _flatten(x):
   return x.reshape((-1,) + x.shape[2:])
 
 
-def make_train_step(env, cfg: PPOConfig,
-                    networks: PPONetworks | None = None) -> Callable:
+def update_normalizer_across(stats: RunningStats, batch: jnp.ndarray,
+                             axis_name: str) -> RunningStats:
+  """`update_normalizer` with `batch` (..., size) sharded over `axis_name`:
+  the merged statistics equal one update with every device's samples
+  (psum of counts and sums, then of squared deviations from the global
+  batch mean; Chan et al.'s merge with the running statistics)."""
+  x = batch.reshape(-1, stats.mean.shape[0]).astype(jnp.float32)
+  n_b = jax.lax.psum(jnp.asarray(x.shape[0], jnp.float32), axis_name)
+  mean_b = jax.lax.psum(jnp.sum(x, axis=0), axis_name) / n_b
+  m2_b = jax.lax.psum(jnp.sum((x - mean_b) ** 2, axis=0), axis_name)
+  n = stats.count + n_b
+  delta = mean_b - stats.mean
+  frac = n_b / jnp.maximum(n, 1.0)
+  return RunningStats(count=n, mean=stats.mean + delta * frac,
+                      m2=stats.m2 + m2_b + delta ** 2 * stats.count * frac)
+
+
+def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
+                    axis_name: str | None = None) -> Callable:
   """train_step(TrainState) -> (TrainState, metrics): one jitted iteration.
 
   Rollout with the current normaliser and sampler -> normaliser update with
@@ -386,10 +403,18 @@ def make_train_step(env, cfg: PPOConfig,
   normaliser), so the first epoch's ratio is not exactly 1. `networks`
   (default: `make_ppo_networks(..., cfg)`) lets sweeps pass networks with a
   traced log-std (`egokin.train.sweep`).
+
+  With `axis_name` (data parallel, `egokin.train.parallel`) the step is one
+  device's share, mapped over that axis: `ts` holds this device's
+  cfg.num_envs envs; the rollout / shuffle keys are folded with the device
+  index; the normaliser is updated with every device's observations, the
+  sampler with every device's slots and scores, and the SGD step's
+  gradients are `pmean`ed (`make_update`); logged episode statistics and
+  rollout means are over all devices' envs.
   """
   if networks is None:
     networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
-  update = make_update(networks, make_optimizer(cfg), cfg)
+  update = make_update(networks, make_optimizer(cfg), cfg, axis_name)
   rollout = make_rollout(env, make_policy_apply(networks, cfg),
                          cfg.unroll_length)
   use_sampler = _uses_sampler(env, cfg)
@@ -399,12 +424,35 @@ def make_train_step(env, cfg: PPOConfig,
     return normalize(stats, obs, cfg.obs_clip) if cfg.normalize_observations \
         else obs
 
+  # Statistics over every device's envs (this device's without axis_name).
+  def mean(x):
+    m = jnp.mean(x)
+    return m if axis_name is None else jax.lax.pmean(m, axis_name)
+
+  def std(x):
+    if axis_name is None:
+      return jnp.std(x)
+    return jnp.sqrt(jnp.maximum(mean(x ** 2) - mean(x) ** 2, 0.0))
+
+  def gather(x, axis):  # envs axis `axis`, devices in order
+    return (x if axis_name is None
+            else jax.lax.all_gather(x, axis_name, axis=axis, tiled=True))
+
+  def update_norm(stats, obs):
+    if axis_name is None:
+      return update_normalizer(stats, obs)
+    return update_normalizer_across(stats, obs, axis_name)
+
   def train_step(ts: TrainState):
     key, k_roll, k_update = jax.random.split(ts.key, 3)
+    if axis_name is not None:
+      idx = jax.lax.axis_index(axis_name)
+      k_roll = jax.random.fold_in(k_roll, idx)
+      k_update = jax.random.fold_in(k_update, idx)
     logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
     env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
                               k_roll, logits)
-    normaliser = (update_normalizer(ts.normaliser, traj.obs)
+    normaliser = (update_norm(ts.normaliser, traj.obs)
                   if cfg.normalize_observations else ts.normaliser)
     values = networks.value(ts.params, norm(normaliser, traj.obs))
     bootstrap = networks.value(ts.params, norm(normaliser, env_state.obs))
@@ -423,22 +471,28 @@ def make_train_step(env, cfg: PPOConfig,
         scores, mask = values, traj.first
       else:
         scores, mask = traj.truncation, traj.done
-      sampler = sampling.update_sampler(sampler, traj.start_slot, scores,
-                                        mask, cfg.sampler_decay)
+      sampler = sampling.update_sampler(
+          sampler, gather(traj.start_slot, 1), gather(scores, 1),
+          gather(mask, 1), cfg.sampler_decay)
       metrics.update(sampling.sampler_summary(sampler, tau, mix))
 
     ep_ret, ep_len, ep_metrics = compute_episode_stats(
         traj.reward, traj.done, traj.truncation, ts.episode_return,
         ts.episode_length)
+    if axis_name is not None:  # the episodes of every device
+      _, _, ep_metrics = compute_episode_stats(
+          gather(traj.reward, 1), gather(traj.done, 1),
+          gather(traj.truncation, 1), gather(ts.episode_return, 0),
+          gather(ts.episode_length, 0))
     metrics.update(ep_metrics)
-    metrics.update({f"env/{k}": jnp.mean(v) for k, v in traj.metrics.items()})
+    metrics.update({f"env/{k}": mean(v) for k, v in traj.metrics.items()})
     metrics.update({
-        "rollout/reward": jnp.mean(traj.reward),
-        "rollout/value": jnp.mean(values),
-        "rollout/advantage_std": jnp.std(adv),
-        "rollout/truncated_frac": jnp.mean(traj.truncation),
+        "rollout/reward": mean(traj.reward),
+        "rollout/value": mean(values),
+        "rollout/advantage_std": std(adv),
+        "rollout/truncated_frac": mean(traj.truncation),
         "policy/entropy": networks.entropy(),
-        "policy/action_abs": jnp.mean(jnp.abs(traj.action)),
+        "policy/action_abs": mean(jnp.abs(traj.action)),
         "normalizer/count": normaliser.count,
     })
     new = TrainState(params=params, opt_state=opt_state,
