@@ -11,6 +11,7 @@ import numpy as np
 
 from egokin.train.normalize import init_normalizer, update_normalizer
 from egokin.train.parallel import init_distributed, update_normalizer_across
+from egokin.train.ppo import normalize_advantages
 
 # Runs in a fresh interpreter: the device-count flag must precede jax's
 # import. Prints one JSON line of checks; asserts inside fail the process.
@@ -90,6 +91,20 @@ def test_normalizer_across_equals_unsharded():
     want = getattr(direct, field)
     np.testing.assert_allclose(got, jnp.broadcast_to(want, got.shape),
                                rtol=1e-5, err_msg=field)
+
+
+def test_advantage_normalisation_across_equals_unsharded():
+  adv = jax.random.normal(jax.random.PRNGKey(4), (4, 6)) * 2.0 + 0.5
+  mask = jnp.ones((4, 6)).at[1, :4].set(0.0).at[3, 5].set(0.0)
+  merged = jax.vmap(lambda a, m: normalize_advantages(a, m, "data"),
+                    axis_name="data")(adv, mask)
+  # Device order = samples concatenated; masked samples stay 0.
+  direct = normalize_advantages(adv.reshape(-1), mask.reshape(-1))
+  np.testing.assert_allclose(merged.reshape(-1), direct, rtol=1e-5,
+                             atol=1e-6)
+  # Not each device's own standardisation (device 1 has 2 samples left).
+  local = jax.vmap(normalize_advantages)(adv, mask)
+  assert np.abs(np.asarray(local - merged)).max() > 0.1
 
 
 def test_init_distributed_noop_without_launcher(monkeypatch):

@@ -14,11 +14,13 @@ state stay identical on all devices. Batch sizes:
   global minibatch       = per-device minibatch * D     = cfg.minibatch_size
 
 Each device shuffles its own samples with its own key (the iteration's key
-folded with the device index) and standardises advantages over its own
-minibatch; everything else that needs all data is merged across devices:
-the observation normaliser (psum of counts, sums and squared deviations, the
-same statistics as one update with all N envs' observations), the start
-sampler (all-gathered slots / scores) and the logged episode statistics.
+folded with the device index); everything else that needs all data is
+merged across devices: the observation normaliser (psum of counts, sums and
+squared deviations, the same statistics as one update with all N envs'
+observations), each minibatch's advantage standardisation (the mean and std
+of the global minibatch, psum of masked sums), the start sampler
+(all-gathered slots / scores) and the logged episode statistics. The step
+is `ppo.make_train_step(..., axis_name="data")` of the per-device config.
 
 The TrainState of a data-parallel run is the `ppo.TrainState` of one device
 (n envs) STACKED over a leading device axis (D, ...): replicated leaves

@@ -78,14 +78,20 @@ def compute_gae(rewards: jnp.ndarray, values: jnp.ndarray,
   return jax.lax.stop_gradient(vs), jax.lax.stop_gradient(vs_minus_v)
 
 
-def _masked_mean(x: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
-  return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+def _masked_mean(x: jnp.ndarray, mask: jnp.ndarray,
+                 axis_name: str | None = None) -> jnp.ndarray:
+  total, count = jnp.sum(x * mask), jnp.sum(mask)
+  if axis_name is not None:  # over the samples of every device
+    total, count = jax.lax.psum((total, count), axis_name)
+  return total / jnp.maximum(count, 1.0)
 
 
-def normalize_advantages(adv: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
-  """(N,) advantages standardised over the unmasked samples (masked -> 0)."""
-  mean = _masked_mean(adv, mask)
-  std = jnp.sqrt(_masked_mean((adv - mean) ** 2, mask))
+def normalize_advantages(adv: jnp.ndarray, mask: jnp.ndarray,
+                         axis_name: str | None = None) -> jnp.ndarray:
+  """(N,) advantages standardised over the unmasked samples (masked -> 0);
+  with `axis_name`, over the unmasked samples of every device's (N,)."""
+  mean = _masked_mean(adv, mask, axis_name)
+  std = jnp.sqrt(_masked_mean((adv - mean) ** 2, mask, axis_name))
   return (adv - mean) / (std + 1e-8) * mask
 
 
@@ -128,14 +134,17 @@ def compute_value_loss(values: jnp.ndarray, targets: jnp.ndarray,
 def compute_ppo_loss(log_prob, old_log_prob, values, old_values, targets,
                      advantages, mask, *, clip_eps: float,
                      value_clip_eps: float = 0.0, value_loss_coef: float = 1.0,
-                     normalize_adv: bool = True) -> tuple[jnp.ndarray, dict]:
+                     normalize_adv: bool = True,
+                     axis_name: str | None = None) -> tuple[jnp.ndarray, dict]:
   """Policy loss + value_loss_coef * value loss over a minibatch, all (N,).
 
   No entropy term: the policy's log-std is fixed, so its entropy is a
-  constant with zero gradient (logged as 'entropy' by the trainer).
+  constant with zero gradient (logged as 'entropy' by the trainer). With
+  `axis_name` the advantages are standardised over every device's
+  minibatch (the losses stay this device's means).
   """
   if normalize_adv:
-    advantages = normalize_advantages(advantages, mask)
+    advantages = normalize_advantages(advantages, mask, axis_name)
   pg_loss, m = compute_policy_loss(log_prob, old_log_prob, advantages, mask,
                                    clip_eps)
   v_loss = compute_value_loss(values, targets, mask, old_values,
@@ -272,9 +281,10 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
 
   num_epochs passes; each shuffles the N samples with its own key and takes
   num_minibatches SGD steps (nested lax.scan). With `axis_name` (data
-  parallel, `egokin.train.parallel`), each SGD step's gradients and loss
-  metrics are `pmean`ed over that axis before the optimiser update, and the
-  local (pre-mean) gradient norms are logged as `grad_norm_local/<net>`.
+  parallel, `egokin.train.parallel`), advantages are standardised over
+  every device's minibatch, each SGD step's gradients and loss metrics are
+  `pmean`ed over that axis before the optimiser update, and the local
+  (pre-mean) gradient norms are logged as `grad_norm_local/<net>`.
   """
   num_mb = cfg.num_minibatches
 
@@ -288,7 +298,7 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
         mb.advantage, mb.mask, clip_eps=cfg.clip_eps,
         value_clip_eps=cfg.value_clip_eps,
         value_loss_coef=cfg.value_loss_coef,
-        normalize_adv=cfg.normalize_advantages)
+        normalize_adv=cfg.normalize_advantages, axis_name=axis_name)
 
   grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
@@ -408,8 +418,9 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
   device's share, mapped over that axis: `ts` holds this device's
   cfg.num_envs envs; the rollout / shuffle keys are folded with the device
   index; the normaliser is updated with every device's observations, the
-  sampler with every device's slots and scores, and the SGD step's
-  gradients are `pmean`ed (`make_update`); logged episode statistics and
+  sampler with every device's slots and scores, each minibatch's
+  advantages standardised over every device's minibatch and the SGD step's
+  gradients `pmean`ed (`make_update`); logged episode statistics and
   rollout means are over all devices' envs.
   """
   if networks is None:
