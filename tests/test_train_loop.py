@@ -103,6 +103,7 @@ def test_signal_writes_checkpoint_and_resume_continues(env, cfg, train_step,
                                                        full_run, tmp_path):
   ts_full, hist_full = full_run
   out = str(tmp_path)
+  before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job
 
   def interrupt_at_2(i, m):
     if i == 2:
@@ -112,7 +113,7 @@ def test_signal_writes_checkpoint_and_resume_continues(env, cfg, train_step,
                        train_step=train_step)
   assert int(ts_a.iteration) == 2  # stopped, not every-3 checkpoint
   assert sorted(os.listdir(tmp_path)).count("ckpt_2") == 1
-  assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+  assert signal.getsignal(signal.SIGINT) is before  # handler restored
   restored, saved_cfg = restore_latest(
       out, make_train_state(jax.random.PRNGKey(1), env, cfg), env)
   assert int(restored.iteration) == 2 and saved_cfg == cfg.to_dict()
@@ -135,12 +136,13 @@ def test_fresh_run_refuses_existing_checkpoints(env, cfg, train_step,
 
 
 def test_stop_request_second_signal_raises():
+  before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job
   with StopRequest() as stop:
     os.kill(os.getpid(), signal.SIGTERM)
     assert stop.requested and stop.signum == signal.SIGTERM
     with pytest.raises(KeyboardInterrupt):
       os.kill(os.getpid(), signal.SIGINT)
-  assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+  assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_vmap_over_seeds(env, cfg, train_step):
