@@ -63,6 +63,19 @@ CONFIGS = (
      "Dynamics-regulated training (Alg. 2)."),
     ("egokin.train.posereg", "PoseRegConfig",
      "`egokin train posereg --config FILE --set key=value`."),
+    ("egokin.train.egopose", "EgoPoseData",
+     "The `data` section of `egokin train egopose` run configs."),
+    ("egokin.envs.egopose", "EgoPoseRewardConfig",
+     "EgoPose's reward terms, (weight, scale); `EgoPoseConfig.reward`."),
+    ("egokin.envs.egopose", "EgoPoseConfig",
+     "The EgoPose env: the `env` section of `egokin train egopose` run "
+     "configs (`--set env.fall_distance=0.4`)."),
+    ("egokin.policies.egopose", "FailSafeConfig",
+     "EgoPose's test-time fail-safe: the `failsafe` section of its run "
+     "configs."),
+    ("egokin.splits", "SplitConfig",
+     "One dataset of `egokin synth splits` (`MOCAP`, `REAL` in "
+     "egokin/splits.py)."),
     ("egokin.evaluation", "EvalConfig",
      "`evaluate_take(config=...)`: the evaluation's own settings (the "
      "metrics' constants are in `egokin.metrics`)."),

@@ -193,6 +193,16 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   ts_b, hist_b = train(env, cfg, str(tmp_path / "b"), resume=True,
                        progress_fn=quiet, train_step=step, make_state=make)
   jax.tree.map(np.testing.assert_array_equal, ts_full.params, ts_b.params)
+  # load_dyna reads the newest checkpoint's policy params without a template.
+  from egokin.io import atomic_write_json
+  atomic_write_json(str(tmp_path / "a" / "dyna.json"),
+                    {"kinpoly_sl": sl_cfg.to_dict()})
+  _, loaded, loaded_cfg = kdyna.load_dyna(str(tmp_path / "a"))
+  assert loaded_cfg == cfg
+  want, got = jax.tree.leaves(ts_full.params), jax.tree.leaves(loaded)
+  assert len(want) == len(got)
+  for a, b in zip(want, got):
+    np.testing.assert_array_equal(a, b)
   # Estimation: the same take on MJX (batched) and C MuJoCo.
   models = estimate.Models(policy=policy, params=params, uhc=uhc, source={})
   n = 8

@@ -36,17 +36,17 @@ def _run(args) -> int:
     raise SystemExit("egokin bench uhc: --brax runs Brax's PPO on one MJX "
                      "model; it does not take --grouped")
 
-  def make(n):
-    return uhc.make_env(objects, clips=args.clips, kinds=kinds,
-                        grouped=args.grouped, num_envs=n)
-
-  env = None if args.grouped else make(None)
+  envs = [int(t) for t in args.envs.split(",") if t]
+  # One library and one set of MJX models for every env count: the grouped
+  # env is re-batched with `with_num_envs`, which rebuilds nothing.
+  env = uhc.make_env(objects, clips=args.clips, kinds=kinds,
+                     grouped=args.grouped,
+                     num_envs=envs[0] if (args.grouped and envs) else None)
   header = {"device": bp.device_name(),
             "date": datetime.date.today().isoformat(), "objects": objects,
             "kinds": kinds, "grouped": args.grouped,
             "clips": args.clips, "iterations": args.iterations,
-            "physics": dataclasses.asdict(
-                (env or make(64)).cfg.physics)}
+            "physics": dataclasses.asdict(env.cfg.physics)}
   print(f"# {header['device']}  {header['date']}  objects={list(objects)}  "
         f"grouped={args.grouped} kinds={list(kinds)} "
         f"unroll={base.unroll_length} minibatches={base.num_minibatches} "
@@ -59,9 +59,9 @@ def _run(args) -> int:
     if args.json:  # after every row, so a cut-off run keeps what it measured
       atomic_write_json(args.json, {**header, "results": rows})
 
-  for n in [int(t) for t in args.envs.split(",") if t]:
+  for n in envs:
     cfg = dataclasses.replace(base, num_envs=n)
-    env_n = make(n) if args.grouped else env
+    env_n = env.with_num_envs(n) if args.grouped else env
     if not args.skip_egokin:
       emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations),
             "grouped": args.grouped})

@@ -52,10 +52,10 @@ class EgoPoseRewardConfig:
   """(weight, scale k) per term; EgoPose's quat_v3 values (w_p, k_p; w_e,
   k_e; w_rp, k_rh = k_rq; w_rv, k_rl with k_ra / k_rl = 0.1)."""
 
-  pose: tuple[float, float] = (0.5, 2.0)
-  end_effectors: tuple[float, float] = (0.3, 20.0)
-  root_pose: tuple[float, float] = (0.1, 300.0)
-  root_velocity: tuple[float, float] = (0.1, 1.0)
+  pose: tuple[float, float] = (0.5, 2.0)  # joint rotations (w_p, k_p)
+  end_effectors: tuple[float, float] = (0.3, 20.0)  # heading-frame (w_e, k_e)
+  root_pose: tuple[float, float] = (0.1, 300.0)  # root height, rot (w, k_rh)
+  root_velocity: tuple[float, float] = (0.1, 1.0)  # lin., ang. (w, k_rl)
 
   terms = rewards.RewardConfig.terms  # name -> (w, k), over the fields
 
@@ -64,9 +64,9 @@ class EgoPoseRewardConfig:
 class EgoPoseConfig:
   """Settings of the EgoPose env."""
 
-  objects: tuple[str, ...] = ("chair", "box", "obstacle", "platform")
-  physics: PhysicsOptions = PhysicsOptions()
-  reward: EgoPoseRewardConfig = EgoPoseRewardConfig()
+  objects: tuple[str, ...] = ("chair", "box", "obstacle", "platform")  # scene
+  physics: PhysicsOptions = PhysicsOptions()  # simulator settings
+  reward: EgoPoseRewardConfig = EgoPoseRewardConfig()  # reward terms
   fall_distance: float = 0.5  # m, mean heading-frame body error
   max_episode_steps: int = 200  # EgoPose's episode length
   slot_stride: int = 30  # frames per start slot

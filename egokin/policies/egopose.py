@@ -36,7 +36,7 @@ from egokin.train.normalize import RunningStats, normalize
 class FailSafeConfig:
   """When the test-time fail-safe resets the simulation."""
 
-  enabled: bool = True
+  enabled: bool = True  # False: never reset
   value_ratio: float = 0.6  # reset when V < ratio x running mean of V
   min_head_height: float = 0.3  # m; reset when the head is lower
 

@@ -86,6 +86,14 @@ class Checkpointer:
         config=ocp.args.JsonRestore()))
     return _from_saved(out.state, self.env), dict(out.config)
 
+  def restore_raw(self, step: int) -> tuple[Any, dict]:
+    """(state pytree, config dict) of `step` without a template: the arrays
+    as saved (nested dicts, no TrainState structure), e.g. to read a run's
+    params without rebuilding its env and optimizer."""
+    out = self._manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+    return out.state, dict(out.config)
+
   def close(self) -> None:
     self._manager.close()
 

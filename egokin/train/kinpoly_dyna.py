@@ -406,8 +406,8 @@ def load_dyna(run_dir: str):
     step = ckpt.latest_step()
     if step is None:
       raise FileNotFoundError(f"{run_dir}: no checkpoint (ckpt_<i>/)")
-    raw = ckpt._manager.restore(step)  # noqa: SLF001  (untyped: params only)
+    state, config = ckpt.restore_raw(step)
   finally:
     ckpt.close()
-  cfg = DynaTrainConfig.from_dict(dict(raw.config), run_dir)
-  return policy, raw.state["params"], cfg
+  cfg = DynaTrainConfig.from_dict(config, run_dir)
+  return policy, state["params"], cfg

@@ -508,9 +508,6 @@ def load_train_test(dataset, cfg: KinSLConfig
   return train, (load(dataset.test) if dataset.test else None)
 
 
-_datasets = load_train_test  # the name kinpoly_dyna first used
-
-
 def _initial_state(policy, cfg, data, out_dir, resume, ckpt) -> TrainState:
   # Committed to one device, as restored arrays are, so both compile alike.
   device = jax.local_devices()[0]
