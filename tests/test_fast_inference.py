@@ -33,3 +33,18 @@ def test_fast_step_and_uhc_equal_the_modules():
   want = uhc_lib.uhc_action(uhc, q, v, target)
   got = fast.uhc_action(fast.pack_uhc(uhc), uhc, q, v, target)
   np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_bench_estimate_reports_each_part_of_a_frame():
+  """`egokin bench estimate --calls`: every part of the per-frame call is
+  timed (positive, finite ms) next to the frames/s of the whole loop."""
+  models = bench_estimate.default_models(
+      overrides=("step_gru=16", "step_mlp=8", "init_gru=8", "init_mlp=8"))
+  r = bench_estimate.run(frames=5, repeats=1, models=models, calls=3)
+  assert r["frames"] == 5
+  assert set(r["calls_ms"]) == {"frame", "pi_step", "uhc_action",
+                                "agent_centric", "forward_kinematics",
+                                "empty"}
+  for k, v in r["calls_ms"].items():
+    assert np.isfinite(v) and v > 0.0, (k, v)
+  assert r["cpu_pipeline_fps"] > 0 and r["pipeline_over_physics"] > 0

@@ -10,6 +10,10 @@ are given (`--kinpoly`, `--uhc`).
 
 MJX batched estimation (`estimate.make_batch_estimator`): frames/s over B
 takes at once, on the default JAX device (`--batch`; skipped with 0).
+
+`call_times` (`--calls`): milliseconds per jitted call of the parts of one
+frame (the whole per-frame call, pi_step, the UHC action, T_AC, forward
+kinematics, an empty call), each compiled alone, on one sample.
 """
 
 from __future__ import annotations
@@ -23,10 +27,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from egokin import estimate, physics
+from egokin import estimate, kinematics, physics
 from egokin.model import build_scene
 from egokin.model import smpl_constants as C
 from egokin.motion import synthesize_library
+from egokin.policies import agent_centric as ac
+from egokin.policies import fast
 from egokin.policies import kinematic as kin
 from egokin.policies import uhc as uhc_lib
 from egokin.policies.networks import make_ppo_networks
@@ -80,15 +86,70 @@ def bare_physics(scene, qpos: np.ndarray, frames: int) -> float:
   return time.perf_counter() - t0
 
 
+def _ms_per_call(f, args, calls: int) -> float:
+  """Median milliseconds of `f(*args)` (blocked on), after one warm call."""
+  jax.block_until_ready(f(*args))
+  times = []
+  for _ in range(calls):
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    times.append(time.perf_counter() - t0)
+  return 1e3 * float(np.median(times))
+
+
+def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
+               calls: int = 200) -> dict:
+  """ms per jitted call of one frame's parts (one sample each, frame 0).
+
+  frame: the whole per-frame call of `estimate_take` (inputs on device, the
+  state in and the controls out through the host, as there); pi_step:
+  `fast.step` (GRU + MLP); uhc_action: `fast.uhc_action` (the target's
+  forward kinematics, the observation, the MLP); agent_centric: T_AC;
+  forward_kinematics: of one pose; empty: a jitted identity (the dispatch
+  floor).
+  """
+  cfg = models.kin_cfg
+  p_step, p_uhc, uhc = estimate._packed(models)  # pylint: disable=protected-access
+  dev = {k: jnp.asarray(v) for k, v in inputs.items()
+         if k != "cam_pose_prev"}
+  q = jnp.asarray(qpos0, jnp.float32)
+  v = jnp.zeros((C.NV,), jnp.float32)
+  nxt = {k: x[1] for k, x in dev.items()}
+  nxt["cam_pose_prev"] = dev["cam_pose"][0]
+  c_t = ac.agent_centric_input(q, nxt, cfg)
+  carry = models.policy.initial_carry(models.params)
+  step = estimate._step_fn(models)  # pylint: disable=protected-access
+  qv = np.concatenate([qpos0, np.zeros(C.NV)]).astype(np.float32)
+
+  def frame():
+    _, out = step((p_step, p_uhc, uhc), carry, qv, dev, 0)
+    return np.asarray(out)
+
+  pi = jax.jit(lambda p, h, x: fast.step(p, cfg, h, x))
+  act = jax.jit(lambda p, a, b, t: fast.uhc_action(p, uhc, a, b, t))
+  tac = jax.jit(lambda a, i: ac.agent_centric_input(a, i, cfg))
+  fk = jax.jit(kinematics.forward_kinematics)
+  empty = jax.jit(lambda x: x)
+  return {"frame": _ms_per_call(frame, (), calls),
+          "pi_step": _ms_per_call(pi, (p_step, carry, c_t), calls),
+          "uhc_action": _ms_per_call(act, (p_uhc, q, v, q), calls),
+          "agent_centric": _ms_per_call(tac, (q, nxt), calls),
+          "forward_kinematics": _ms_per_call(fk, (q,), calls),
+          "empty": _ms_per_call(empty, (q,), calls)}
+
+
 def run(frames: int = 300, repeats: int = 3, batch: int = 0,
         models: estimate.Models | None = None, seed: int = 0,
-        overrides=()) -> dict:
+        overrides=(), calls: int = 0) -> dict:
+  """Frames/s of single-take C MuJoCo estimation and the bare physics;
+  with `batch`, MJX batched estimation; with `calls`, `call_times` over
+  that many calls each (in ms, under "calls_ms")."""
   models = default_models(seed, overrides) if models is None else models
   lib = synthesize_library(1, seed=seed, kinds=("sit",),
                            min_seconds=frames / 30.0 + 0.1,
                            max_seconds=frames / 30.0 + 0.1)
   inputs = take_inputs(lib, 0, models.kin_cfg.feature_dim, seed)
-  inputs = {k: v[:frames] for k, v in inputs.items()}
+  inputs = {k: v[:frames + 1] for k, v in inputs.items()}  # frames steps
   n = inputs["cam_pose"].shape[0]
   scene = build_scene(["chair"])
   q0 = np.asarray(lib.qpos[0, 0], np.float64)
@@ -107,6 +168,8 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
          "cpu_pipeline_fps": (n - 1) / t_pipe,
          "cpu_bare_physics_fps": (n - 1) / t_bare,
          "pipeline_over_physics": t_pipe / t_bare}
+  if calls:
+    out["calls_ms"] = call_times(models, inputs, q0, calls)
   if batch:
     out.update(_batched(models, lib, inputs, batch, n))
   return out

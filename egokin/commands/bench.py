@@ -100,12 +100,15 @@ def _estimate(args) -> int:
     from egokin import estimate
     models = estimate.load_models(args.kinpoly, args.uhc)
   r = bench_estimate.run(args.frames, args.repeats, args.batch, models,
-                         overrides=args.set)
+                         overrides=args.set, calls=args.calls)
   print(f"# {r['machine']}  {r['date']}  {r['frames']} frames, models "
         f"{r['models']}")
   print(f"C MuJoCo single take: pipeline {r['cpu_pipeline_fps']:.0f} "
         f"frames/s, bare physics {r['cpu_bare_physics_fps']:.0f} frames/s, "
         f"pipeline / physics time {r['pipeline_over_physics']:.2f}")
+  if "calls_ms" in r:
+    print("ms per jitted call: " + ", ".join(
+        f"{k} {v:.3f}" for k, v in r["calls_ms"].items()))
   if "batched_fps" in r:
     print(f"MJX batched ({r['batch']} takes): {r['batched_fps']:.0f} "
           f"frames/s (compile {r['batched_compile_s']:.0f} s)")
@@ -143,6 +146,9 @@ def register(subparsers) -> None:
   pe.add_argument("--repeats", type=int, default=3)
   pe.add_argument("--batch", type=int, default=0,
                   help="also time MJX batched estimation of this many takes")
+  pe.add_argument("--calls", type=int, default=0, metavar="N",
+                  help="also time each part of a frame's jitted call "
+                  "(median of N calls, ms)")
   pe.add_argument("--kinpoly", help="a trained kinematic-policy run "
                   "(default: FACTS-size networks at their initial weights)")
   pe.add_argument("--uhc", help="with --kinpoly: the UHC (default shipped)")
