@@ -75,7 +75,13 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
   if not os.path.isdir(kinpoly):
     raise FileNotFoundError(f"{kinpoly}: no kinematic-policy run (train one "
                             "with `egokin train kinpoly`)")
-  if os.path.isfile(os.path.join(kinpoly, "dyna.json")):
+  export = os.path.join(kinpoly, kinpoly_sl.EXPORT_META)
+  if os.path.isfile(export):  # `egokin export kinpoly`
+    import json  # pylint: disable=import-outside-toplevel
+    policy, params, _ = kinpoly_sl.load_kinpoly(kinpoly)
+    with open(export) as f:
+      stage = json.load(f).get("stage", "sl")
+  elif os.path.isfile(os.path.join(kinpoly, "dyna.json")):
     from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
     policy, params, _ = kinpoly_dyna.load_dyna(kinpoly)
     stage = "dyna"

@@ -116,3 +116,50 @@ def test_demo_command_with_an_estimator(tmp_path, capsys, monkeypatch):
   assert scores["penetration"] > 50  # 8-16 sole contacts 15 mm too deep
   assert video_lib.video_info(str(out / "side_by_side.mp4")).src_frames == 6
   assert "page: " in capsys.readouterr().out
+
+
+def test_demo_source_has_the_encoders_features():
+  """`egokin report` on the demo clip: the take carries the shipped
+  encoder's features of ego.mp4, one row per ground-truth frame."""
+  from egokin.features import extract
+  src = demo.demo_source()
+  t = src.data.takes[demo.DEMO_TAKE]
+  enc = extract.load_encoder()
+  feats = t["of_features"]
+  assert feats.shape == (t["qpos"].shape[0], enc.config.embed_dim)
+  assert np.all(np.isfinite(feats))
+  assert float(np.std(feats, axis=0).max()) > 0.0  # they vary over time
+
+
+def test_shipped_kinematic_policy_fits_the_shipped_encoder():
+  """assets/kinpoly/sl loads (an `egokin export kinpoly` asset) and reads
+  features of the shipped encoder's width."""
+  from egokin.estimate import FALLBACK_KINPOLY
+  from egokin.features import extract
+  from egokin.train import kinpoly_sl
+  policy, params, cfg = kinpoly_sl.load_kinpoly(FALLBACK_KINPOLY)
+  assert cfg.policy.use_features
+  assert cfg.policy.feature_dim == extract.load_encoder().config.embed_dim
+  assert params["step"]["mean"].shape == (policy.input_size,)
+  with open(os.path.join(FALLBACK_KINPOLY, "export.json")) as f:
+    meta = json.load(f)
+  assert meta["stage"] == "sl" and meta["eval"]["eval/mpjpe_mm"] < 60.0
+
+
+@pytest.mark.slow
+def test_shipped_kinematic_policy_on_the_demo_clip(take):
+  """The shipped supervised policy, rolled out kinematically on the demo
+  clip's inputs, stays near the ground truth (a sanity bound, not a
+  benchmark: kinpoly-sl on the demo was 86.9 mm when it shipped)."""
+  from egokin import metrics
+  from egokin.report import methods
+  from egokin.report.runner import _inputs
+  methods.load_plugins()
+  src = demo.demo_source()
+  m = methods.make_method("kinpoly-sl", None)
+  pred = m.predict(_inputs(src, demo.DEMO_TAKE, "test"))
+  q = np.asarray(pred["qpos"])
+  assert q.shape == take["qpos"].shape and np.all(np.isfinite(q))
+  err = metrics.compute_all(demo.motion_arrays(q),
+                            demo.motion_arrays(take["qpos"]))
+  assert err["mpjpe"] < 150.0, err

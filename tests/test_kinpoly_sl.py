@@ -319,6 +319,53 @@ def test_load_kinpoly(trained, cfg):
 
 
 @pytest.mark.slow
+def test_export_kinpoly_round_trip_and_errors(trained, cfg, tmp_path):
+  """`egokin export kinpoly`: the weights alone, read back bit-identically
+  by load_kinpoly; a damaged export names the file, key and shape."""
+  run, state, _ = trained
+  out = str(tmp_path / "asset")
+  assert cli.main(["export", "kinpoly", "--run", run, "--out", out]) == 0
+  assert sorted(os.listdir(out)) == ["config.json", "export.json",
+                                     "kinpoly.npz"]
+  with open(os.path.join(out, "export.json")) as f:
+    meta = json.load(f)
+  assert meta["stage"] == "sl" and meta["step"] == cfg.steps
+  _, params, loaded = sl.load_kinpoly(out)
+  assert loaded == cfg
+  want = jax.device_get(state.params)
+  jax.tree.map(np.testing.assert_array_equal, params, want)
+  run_bytes = sum(os.path.getsize(os.path.join(d, f))
+                  for d, _, fs in os.walk(os.path.join(run, f"ckpt_{cfg.steps}"))
+                  for f in fs)
+  assert os.path.getsize(os.path.join(out, "kinpoly.npz")) < run_bytes / 2
+  # estimate.load_models reads the export, its stage from export.json.
+  from egokin import estimate
+  from egokin.policies import uhc as uhc_lib
+  from egokin.policies.networks import MLP
+  from egokin.train.normalize import init_normalizer
+  u = uhc_lib.UHC(params=MLP((8,), 75, "tanh").init(jax.random.PRNGKey(0),
+                                                    jnp.zeros((1, 661))),
+                  normaliser=init_normalizer(661), hidden_sizes=(8,),
+                  activation="tanh", obs_clip=5.0, normalize_observations=True,
+                  residual_force_scale=100.0, residual_force_limit=100.0)
+  uhc_lib.save_uhc(str(tmp_path / "uhc"), u)
+  models = estimate.load_models(out, str(tmp_path / "uhc"))
+  assert models.source["stage"] == "sl"
+  jax.tree.map(np.testing.assert_array_equal, models.params, want)
+  with np.load(os.path.join(out, "kinpoly.npz")) as z:
+    arrays = {k: z[k] for k in z.files}
+  name = sorted(arrays)[0]
+  bad = dict(arrays, **{name: arrays[name][..., :1]})
+  np.savez(os.path.join(out, "kinpoly.npz"), **bad)
+  with pytest.raises(ValueError, match=f"kinpoly.npz: key '{name}' has shape"):
+    sl.load_kinpoly(out)
+  del bad[name]
+  np.savez(os.path.join(out, "kinpoly.npz"), **bad)
+  with pytest.raises(ValueError, match=f"missing key '{name}'"):
+    sl.load_kinpoly(out)
+
+
+@pytest.mark.slow
 def test_resume_after_sigint_equals_uninterrupted(dataset, cfg, tmp_path):
   cfg = dataclasses.replace(cfg, steps=6, log_every=2, checkpoint_every=100)
   whole, _ = sl.train_sl(dataset, cfg, str(tmp_path / "a"),

@@ -1,12 +1,17 @@
-"""`egokin export uhc`: a training run's controller as a small shipped asset.
+"""`egokin export uhc|kinpoly`: a trained stage as a small shipped asset.
 
     egokin export uhc --run RUN [--out assets/uhc] [--eval EVAL.json]
+    egokin export kinpoly --run RUN [--out assets/kinpoly/<stage>]
 
 Writes OUT/uhc.npz (policy weights and observation statistics, float32)
 and OUT/uhc.json (sizes, action mapping, and provenance: the run's config
 and iteration, and the evaluation summary if given), which
 `egokin.policies.uhc.load_uhc`, `egokin eval uhc --checkpoint OUT` and the
 later stages read.
+
+`export kinpoly` writes an Alg. 1 (sl) or Alg. 2 (dyna) run's newest
+weights without the optimiser state (`egokin.train.kinpoly_sl.export_kinpoly`):
+OUT/kinpoly.npz, OUT/config.json, OUT/export.json (stage, run, eval.json).
 """
 
 from __future__ import annotations
@@ -32,6 +37,21 @@ def _export_uhc(args) -> int:
   return 0
 
 
+def _export_kinpoly(args) -> int:
+  import os
+
+  from egokin.estimate import DEFAULT_KINPOLY, FALLBACK_KINPOLY
+  from egokin.train import kinpoly_sl
+  stage = "dyna" if os.path.isfile(os.path.join(args.run, "dyna.json")) \
+      else "sl"
+  out = args.out or (DEFAULT_KINPOLY if stage == "dyna" else FALLBACK_KINPOLY)
+  kinpoly_sl.export_kinpoly(args.run, out)
+  size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
+  print(f"egokin export kinpoly: {args.run} ({stage}) -> {out} "
+        f"({size / 1e6:.1f} MB)")
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("export", help="export a trained stage as an "
                             "asset")
@@ -42,3 +62,9 @@ def register(subparsers) -> None:
   u.add_argument("--out", help="directory (default: assets/uhc)")
   u.add_argument("--eval", help="`egokin eval uhc --json` result to record")
   u.set_defaults(func=_export_uhc)
+  k = sub.add_parser("kinpoly", help="a kinematic-policy run's weights")
+  k.add_argument("--run", required=True,
+                 help="`egokin train kinpoly` run dir (sl or dyna)")
+  k.add_argument("--out", help="directory (default: assets/kinpoly/sl or "
+                 "assets/kinpoly/dyna, by the run's stage)")
+  k.set_defaults(func=_export_kinpoly)

@@ -610,15 +610,88 @@ def train_sl(dataset, cfg: KinSLConfig, out_dir: str, resume=None,
   return state, history
 
 
+EXPORT_FILE = "kinpoly.npz"  # an exported policy's weights
+EXPORT_META = "export.json"  # its stage and provenance
+EXPORT_FORMAT = 1
+
+
 def load_kinpoly(run_dir: str
                  ) -> tuple[kin.KinematicPolicy, Any, KinSLConfig]:
-  """(policy, params, config) of a run's newest checkpoint, for the later
-  stages (dynamics-regulated training, estimation)."""
+  """(policy, params, config) of a run's newest checkpoint, or of a policy
+  exported by `export_kinpoly` (a directory holding kinpoly.npz), for the
+  later stages (dynamics-regulated training, estimation)."""
   cfg = config_json.load_json(KinSLConfig,
                               os.path.join(run_dir, CONFIG_FILE))
   policy = kin.make_kinematic_policy(cfg.policy)
+  if os.path.isfile(os.path.join(run_dir, EXPORT_FILE)):
+    return policy, _load_exported(run_dir, policy), cfg
   restored = restore_latest(run_dir, make_train_state(policy, cfg))
   if restored is None:
     raise FileNotFoundError(f"{run_dir}: no kinematic-policy checkpoint "
                             "(ckpt_<step>/)")
   return policy, restored[0].params, cfg
+
+
+def _param_name(path) -> str:
+  return "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+
+
+def _load_exported(path: str, policy: kin.KinematicPolicy):
+  """The params in PATH/kinpoly.npz, checked leaf by leaf against the
+  structure `policy` (built from PATH/config.json) initialises."""
+  npz = os.path.join(path, EXPORT_FILE)
+  template = jax.eval_shape(policy.init, jax.random.PRNGKey(0))
+  leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+  with np.load(npz, allow_pickle=False) as z:
+    stored = {k: z[k] for k in z.files}
+  out = []
+  for key_path, want in leaves:
+    name = _param_name(key_path)
+    if name not in stored:
+      raise eio.FileFormatError(
+          f"{npz}: missing key {name!r} (expected shape {tuple(want.shape)} "
+          f"for the policy of {CONFIG_FILE})")
+    got = stored.pop(name)
+    if got.shape != tuple(want.shape):
+      raise eio.FileFormatError(
+          f"{npz}: key {name!r} has shape {got.shape}, expected "
+          f"{tuple(want.shape)} (the policy of {CONFIG_FILE})")
+    out.append(jnp.asarray(got, want.dtype))
+  if stored:
+    raise eio.FileFormatError(f"{npz}: unexpected keys {sorted(stored)} "
+                              f"for the policy of {CONFIG_FILE}")
+  return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def export_kinpoly(run_dir: str, out_dir: str) -> dict:
+  """Writes a trained kinematic policy as a small inference asset: the
+  weights of the newest checkpoint of an Alg. 1 (`sl`) or Alg. 2 (`dyna`)
+  run as OUT/kinpoly.npz (no optimiser state), its policy config as
+  OUT/config.json and OUT/export.json (stage, source run, its eval.json).
+  `load_kinpoly(OUT)` and `egokin.estimate.load_models(OUT)` read it.
+  Returns the export.json contents."""
+  stage = "dyna" if os.path.isfile(os.path.join(run_dir, "dyna.json")) \
+      else "sl"
+  if stage == "dyna":
+    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
+    _, params, _ = kinpoly_dyna.load_dyna(run_dir)
+    with open(os.path.join(run_dir, "dyna.json")) as f:
+      cfg = KinSLConfig.from_dict(json.load(f)["kinpoly_sl"], run_dir)
+  else:
+    _, params, cfg = load_kinpoly(run_dir)
+  leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(params))[0]
+  os.makedirs(out_dir, exist_ok=True)
+  eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE),
+                      **{_param_name(k): np.asarray(v) for k, v in leaves})
+  config_json.save_json(os.path.join(out_dir, CONFIG_FILE), cfg)
+  steps = [int(d[5:]) for d in os.listdir(run_dir)
+           if d.startswith("ckpt_") and d[5:].isdigit()]
+  meta = {"format": EXPORT_FORMAT, "stage": stage,
+          "run": os.path.abspath(run_dir),
+          "step": max(steps) if steps else None}
+  eval_path = os.path.join(run_dir, "eval.json")
+  if os.path.isfile(eval_path):
+    with open(eval_path) as f:
+      meta["eval"] = json.load(f)
+  eio.atomic_write_json(os.path.join(out_dir, EXPORT_META), meta)
+  return meta
