@@ -135,11 +135,11 @@ def demo_take(directory: str = DEMO_DIR) -> dict[str, Any]:
           "obj_class": objs.OBJECTS[name].class_id, "action_one_hot": one_hot}
 
 
-def demo_source(directory: str = DEMO_DIR, features: bool = True):
+def demo_source(directory: str = DEMO_DIR):
   """The shipped clip as a one-take `egokin.report.Source` (split "test").
 
-  With `features` (and a shipped feature encoder, assets/features), the
-  take gets `of_features`, the encoder's (T, D) features of ego.mp4, as a
+  With a shipped feature encoder (assets/features), the take gets
+  `of_features`, the encoder's (T, D) features of ego.mp4, as a
   dataset take has them; without an encoder the methods that need them
   fail on the take with the reason."""
   from egokin.dataset import Manifest, TakeFiles
@@ -147,16 +147,15 @@ def demo_source(directory: str = DEMO_DIR, features: bool = True):
   from egokin.report.runner import Source
   take = demo_take(directory)
   files = demo_files(directory)
-  if features:
-    from egokin.features import extract  # pylint: disable=import-outside-toplevel
-    if extract.default_checkpoint() is not None:
-      feats = extract.video_features(extract.load_encoder(),
-                                     files["video"])["features"]
-      n = int(take["qpos"].shape[0])
-      if feats.shape[0] != n:
-        raise ValueError(f"{files['video']}: {feats.shape[0]} frames, the "
-                         f"ground truth has {n}")
-      take["of_features"] = np.asarray(feats, np.float32)
+  from egokin.features import extract  # pylint: disable=import-outside-toplevel
+  if extract.default_checkpoint() is not None:
+    feats = extract.video_features(extract.load_encoder(),
+                                   files["video"])["features"]
+    n = int(take["qpos"].shape[0])
+    if feats.shape[0] != n:
+      raise ValueError(f"{files['video']}: {feats.shape[0]} frames, the "
+                       f"ground truth has {n}")
+    take["of_features"] = np.asarray(feats, np.float32)
   t = TakeFiles(DEMO_TAKE, "test", int(take["qpos"].shape[0]),
                 video=files["video"], camera=files["camera"])
   data = AuthorsDataset({DEMO_TAKE: take}, train=(), test=(DEMO_TAKE,))

@@ -75,19 +75,12 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
   if not os.path.isdir(kinpoly):
     raise FileNotFoundError(f"{kinpoly}: no kinematic-policy run (train one "
                             "with `egokin train kinpoly`)")
-  export = os.path.join(kinpoly, kinpoly_sl.EXPORT_META)
-  if os.path.isfile(export):  # `egokin export kinpoly`
-    import json  # pylint: disable=import-outside-toplevel
-    policy, params, _ = kinpoly_sl.load_kinpoly(kinpoly)
-    with open(export) as f:
-      stage = json.load(f).get("stage", "sl")
-  elif os.path.isfile(os.path.join(kinpoly, "dyna.json")):
+  stage = kinpoly_sl.run_stage(kinpoly)
+  if os.path.isfile(os.path.join(kinpoly, "dyna.json")):  # a dyna run
     from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
     policy, params, _ = kinpoly_dyna.load_dyna(kinpoly)
-    stage = "dyna"
-  else:
+  else:  # an sl run, or an export of either (`egokin export kinpoly`)
     policy, params, _ = kinpoly_sl.load_kinpoly(kinpoly)
-    stage = "sl"
   controller = load_uhc(uhc)
   return Models(policy=policy, params=params, uhc=controller,
                 source={"kinpoly": os.path.abspath(kinpoly), "stage": stage,

@@ -42,8 +42,7 @@ def _export_kinpoly(args) -> int:
 
   from egokin.estimate import DEFAULT_KINPOLY, FALLBACK_KINPOLY
   from egokin.train import kinpoly_sl
-  stage = "dyna" if os.path.isfile(os.path.join(args.run, "dyna.json")) \
-      else "sl"
+  stage = kinpoly_sl.run_stage(args.run)
   out = args.out or (DEFAULT_KINPOLY if stage == "dyna" else FALLBACK_KINPOLY)
   kinpoly_sl.export_kinpoly(args.run, out)
   size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))

@@ -113,3 +113,15 @@ def make_ppo_networks(obs_size: int, action_size: int, cfg) -> PPONetworks:
   return PPONetworks(obs_size=obs_size, action_size=action_size,
                      log_std=float(cfg.log_std), policy_module=policy,
                      value_module=value)
+
+
+def param_name(path) -> str:
+  """"a/b/0" of a pytree key path (dict keys, sequence indices): the name
+  of a parameter in the shipped .npz assets."""
+  return "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+
+
+def named_leaves(tree) -> dict[str, Any]:
+  """{param_name(path): leaf} over the leaves of `tree`."""
+  return {param_name(path): leaf for path, leaf
+          in jax.tree_util.tree_flatten_with_path(tree)[0]}

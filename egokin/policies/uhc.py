@@ -36,7 +36,7 @@ from egokin import kinematics
 from egokin.envs.imitation import ImitationConfig, observe, residual_controls
 from egokin.io import atomic_save_npz, atomic_write_json
 from egokin.model import smpl_constants as C
-from egokin.policies.networks import MLP
+from egokin.policies.networks import MLP, named_leaves
 from egokin.train.normalize import RunningStats, normalize
 
 DEFAULT_DIR = os.path.join(os.path.dirname(os.path.dirname(
@@ -113,11 +113,8 @@ def from_run(run_dir: str) -> UHC:
 
 
 def _flatten(tree, prefix: str) -> dict[str, np.ndarray]:
-  flat = {}
-  for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-    keys = [str(getattr(p, "key", getattr(p, "idx", p))) for p in path]
-    flat["/".join([prefix] + keys)] = np.asarray(leaf, np.float32)
-  return flat
+  return {f"{prefix}/{name}": np.asarray(leaf, np.float32)
+          for name, leaf in named_leaves(tree).items()}
 
 
 def _unflatten(flat: dict[str, np.ndarray], prefix: str) -> dict:

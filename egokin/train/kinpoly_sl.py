@@ -60,6 +60,7 @@ from egokin import rotations as rot
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
 from egokin.policies import kinematic as kin
+from egokin.policies.networks import named_leaves, param_name
 from egokin.train import kinpoly_data as kd
 from egokin.train.checkpoint import Checkpointer, StopRequest, restore_latest
 
@@ -632,8 +633,15 @@ def load_kinpoly(run_dir: str
   return policy, restored[0].params, cfg
 
 
-def _param_name(path) -> str:
-  return "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+def run_stage(run_dir: str) -> str:
+  """"sl" or "dyna": the stage of a kinematic-policy run (a dyna run has
+  dyna.json) or of an `export_kinpoly` directory (its export.json)."""
+  meta = os.path.join(run_dir, EXPORT_META)
+  if os.path.isfile(meta):
+    with open(meta) as f:
+      return json.load(f).get("stage", "sl")
+  return "dyna" if os.path.isfile(os.path.join(run_dir, "dyna.json")) \
+      else "sl"
 
 
 def _load_exported(path: str, policy: kin.KinematicPolicy):
@@ -646,7 +654,7 @@ def _load_exported(path: str, policy: kin.KinematicPolicy):
     stored = {k: z[k] for k in z.files}
   out = []
   for key_path, want in leaves:
-    name = _param_name(key_path)
+    name = param_name(key_path)
     if name not in stored:
       raise eio.FileFormatError(
           f"{npz}: missing key {name!r} (expected shape {tuple(want.shape)} "
@@ -670,25 +678,26 @@ def export_kinpoly(run_dir: str, out_dir: str) -> dict:
   OUT/config.json and OUT/export.json (stage, source run, its eval.json).
   `load_kinpoly(OUT)` and `egokin.estimate.load_models(OUT)` read it.
   Returns the export.json contents."""
-  stage = "dyna" if os.path.isfile(os.path.join(run_dir, "dyna.json")) \
-      else "sl"
-  if stage == "dyna":
+  stage = run_stage(run_dir)
+  if os.path.isfile(os.path.join(run_dir, "dyna.json")):  # a dyna run
     from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
     _, params, _ = kinpoly_dyna.load_dyna(run_dir)
     with open(os.path.join(run_dir, "dyna.json")) as f:
       cfg = KinSLConfig.from_dict(json.load(f)["kinpoly_sl"], run_dir)
   else:
     _, params, cfg = load_kinpoly(run_dir)
-  leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(params))[0]
   os.makedirs(out_dir, exist_ok=True)
+  weights = named_leaves(jax.device_get(params))
   eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE),
-                      **{_param_name(k): np.asarray(v) for k, v in leaves})
+                      **{k: np.asarray(v) for k, v in weights.items()})
   config_json.save_json(os.path.join(out_dir, CONFIG_FILE), cfg)
-  steps = [int(d[5:]) for d in os.listdir(run_dir)
-           if d.startswith("ckpt_") and d[5:].isdigit()]
+  ckpt = Checkpointer(run_dir, max_to_keep=None, read_only=True)
+  try:
+    step = ckpt.latest_step()
+  finally:
+    ckpt.close()
   meta = {"format": EXPORT_FORMAT, "stage": stage,
-          "run": os.path.abspath(run_dir),
-          "step": max(steps) if steps else None}
+          "run": os.path.abspath(run_dir), "step": step}
   eval_path = os.path.join(run_dir, "eval.json")
   if os.path.isfile(eval_path):
     with open(eval_path) as f:
