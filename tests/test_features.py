@@ -19,7 +19,7 @@ from test_dataset import tiny_dataset  # noqa: F401  (session fixture)
 
 TINY = train_lib.FeatureConfig(widths=(4, 8), embed_dim=512, batch_size=8,
                                steps=4, log_every=2, checkpoint_every=2,
-                               warmup_steps=1, infer_batch=16)
+                               warmup_steps=1, infer_batch=16, mirror=True)
 
 
 def test_forward_shapes():
@@ -65,13 +65,55 @@ def test_baselines_and_rmse():
       flows=np.zeros((4, 2, 2, 2), np.float16), windows=np.zeros((4, 1)),
       targets=np.array([[1.0] * 6, [2.0] * 6, [5.0] * 6, [7.0] * 6]),
       take=np.array([0, 0, 1, 1]), frame=np.array([0, 1, 0, 1]),
-      names=("a", "b"))
+      names=("a", "b"), camera=np.arange(24.0).reshape(4, 6))
   b = train_lib.baseline_predictions(data, np.full(6, 3.0))
   np.testing.assert_array_equal(b["constant_velocity"][:, 0], [1, 1, 5, 5])
+  np.testing.assert_array_equal(b["camera_velocity"][:, 0], [0, 6, 12, 18])
+  np.testing.assert_array_equal(b["camera_constant_velocity"][:, 0],
+                                [0, 0, 12, 12])
+  no_cam = train_lib.baseline_predictions(data._replace(camera=None),
+                                          np.full(6, 3.0))
+  assert "camera_velocity" not in no_cam
   r = train_lib.compute_rmse(b["constant_velocity"], data.targets,
                              np.full(6, 2.0))
   assert r["linear"] == pytest.approx(np.sqrt((1 + 4) / 4))
   assert r["standardized"] == pytest.approx(np.sqrt((1 + 4) / 4) / 2)
+
+
+def test_mirror_example_flips_columns_and_u():
+  h, w = 3, 4
+  u = np.tile(np.arange(w, dtype=np.float32), (h, 1))  # u = column index
+  x = np.stack([u, u + 10, u + 20, u + 30], -1)[None]  # (1, H, W, 2 stacks)
+  v = np.arange(1.0, 7.0, dtype=np.float32)[None]
+  xm, vm = train_lib.mirror_example(jnp.asarray(x), jnp.asarray(v))
+  xm = np.asarray(xm)
+  np.testing.assert_array_equal(xm[0, :, 0, 0], -(w - 1) * np.ones(h))
+  np.testing.assert_array_equal(xm[0, 1, :, 0], -u[1, ::-1])
+  np.testing.assert_array_equal(xm[0, 1, :, 1], u[1, ::-1] + 10)
+  np.testing.assert_array_equal(xm[0, 1, :, 2], -(u[1, ::-1] + 20))
+  np.testing.assert_array_equal(np.asarray(vm)[0], [-1, 2, 3, 4, -5, -6])
+  x2, v2 = train_lib.mirror_example(jnp.asarray(xm), vm)
+  np.testing.assert_array_equal(np.asarray(x2), x)
+  np.testing.assert_array_equal(np.asarray(v2), v)
+
+
+def test_mirror_sign_matches_a_mirrored_trajectory():
+  # Mirror a random head trajectory in the world's x = 0 plane: positions
+  # (x, y, z) -> (-x, y, z), rotations R -> M R M (quaternion (w, x, -y, -z)).
+  # head_velocities of the mirrored motion must be the original's times
+  # MIRROR_SIGN: lateral velocity, roll rate and yaw rate flip.
+  from scipy.spatial.transform import Rotation
+  from egokin.observe import camera as camera_lib
+  rng = np.random.default_rng(0)
+  n = 40
+  pos = np.cumsum(rng.normal(0, 0.02, (n, 3)), 0) + [0, 0, 1.6]
+  rv = np.cumsum(rng.normal(0, 0.05, (n, 3)), 0)
+  quat = Rotation.from_rotvec(rv).as_quat()[:, [3, 0, 1, 2]]  # wxyz
+  pose = np.concatenate([pos, quat], -1)
+  mirrored = pose * np.array([-1, 1, 1, 1, 1, -1, -1])
+  v = camera_lib.head_velocities(pose)
+  vm = camera_lib.head_velocities(mirrored)
+  np.testing.assert_allclose(vm, v * train_lib.MIRROR_SIGN, atol=2e-5)
 
 
 def test_config_json_and_overrides(tmp_path):
@@ -100,7 +142,7 @@ def test_train_writes_checkpoints_and_eval(trained_run):
   assert os.path.isfile(os.path.join(out, "config.json"))
   assert os.path.isfile(os.path.join(out, "eval.json"))
   assert os.listdir(os.path.join(out, "tb"))
-  for k in ("cnn", "constant_velocity", "zero_velocity", "mean_velocity"):
+  for k in ("cnn",) + train_lib.BASELINES:  # the tiny takes have cam_vels
     assert np.isfinite(ev[k]["standardized"])
   assert ev["takes"] == ["crouch-02"]
   saved = train_lib.load_config(os.path.join(out, "config.json"))

@@ -46,11 +46,13 @@ def _train(args: argparse.Namespace) -> int:
                        progress=not args.quiet)
   print(f"step {ev['step']}: held-out head-velocity RMSE on {ev['frames']} "
         f"frames of {len(ev['takes'])} takes")
-  print(f"{'method':<18} {'linear m/s':>11} {'angular rad/s':>14} "
+  print(f"{'method':<25} {'linear m/s':>11} {'angular rad/s':>14} "
         f"{'standardized':>13}")
-  for k in ("cnn", "constant_velocity", "zero_velocity", "mean_velocity"):
+  for k in ("cnn",) + train_lib.BASELINES:
+    if k not in ev:
+      continue
     r = ev[k]
-    print(f"{k:<18} {r['linear']:>11.4f} {r['angular']:>14.4f} "
+    print(f"{k:<25} {r['linear']:>11.4f} {r['angular']:>14.4f} "
           f"{r['standardized']:>13.4f}")
   print(f"wrote {os.path.join(args.out, train_lib.EVAL_FILE)}")
   return 0

@@ -16,11 +16,20 @@ TensorBoard scalars `train/loss`, `train/lr`, `eval/*`), saves orbax
 checkpoints every `checkpoint_every` steps under OUT/checkpoints/<step>/
 (with the config as OUT/config.json beside them) and evaluates.
 
+Augmentation (`mirror`): each training example is flipped left-right with
+probability 1/2 (`mirror_example`): the image columns reversed, the
+horizontal flow negated, and the targets of the mirrored motion, the
+heading-frame lateral velocity, head roll rate and yaw rate negated
+(`MIRROR_SIGN`; the head camera's image x is the head's lateral axis).
+
 Evaluation (`evaluate`) on held-out takes (the dataset's test split):
 head-velocity RMSE of the CNN against three baselines that see ground
 truth: constant velocity (v_t = v_{t-1}), zero velocity and the training
-mean. Frame 0 of each take is left out for all of them (the constant
-velocity baseline has no previous frame there). RMSEs are reported in
+mean; and, for takes with a camera track (`cam_vels`, the VIO-like
+estimate), two baselines a deployed system could run: the camera track's
+own velocity over the same interval, and its constant-velocity
+extrapolation (cam_vels[t-1]). Frame 0 of each take is left out for all of
+them (the constant velocity baselines have no previous frame there). RMSEs are reported in
 physical units: `linear` over the 3 linear components (m/s), `angular`
 over the 3 angular ones (rad/s), and `standardized` over all 6 in units of
 the training std (so both kinds count alike).
@@ -50,6 +59,10 @@ EVAL_FILE = "eval.json"
 CHECKPOINT_DIR = "checkpoints"
 TB_DIR = "tb"
 VEL_DIM = 6
+# Head velocities of the left-right mirrored motion: (vx, vy, vz, wx, wy, wz)
+# times this (x is the head's and heading frame's lateral axis; angular
+# velocity is a pseudo-vector, so its components in the mirror plane flip).
+MIRROR_SIGN = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0], np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +79,7 @@ class FeatureConfig:
   embed_dim: int = 512  # D of phi_t (the authors' of_features are 512)
   stem_stride: int = 2  # 2: 3x3 conv stem; k > 2: k x k patchify stem
   flow_stack: int = 1  # consecutive flows per input (1 or 2)
+  mirror: bool = False  # left-right mirror augmentation (probability 1/2)
   learning_rate: float = 1e-3  # adamw peak, warmup + cosine decay
   warmup_steps: int = 100
   weight_decay: float = 1e-4
@@ -210,6 +224,8 @@ class FlowData(NamedTuple):
   take: (M,) int32 index of the example's take in `names`.
   frame: (M,) int32 frame index in its take.
   names: take names.
+  camera: (M, 6) float32 the camera track's velocities (`cam_vels`) over
+    the same intervals, or None when a take has none.
   """
 
   flows: np.ndarray
@@ -218,6 +234,7 @@ class FlowData(NamedTuple):
   take: np.ndarray
   frame: np.ndarray
   names: tuple[str, ...]
+  camera: np.ndarray | None = None
 
 
 def flow_window(num_frames: int, stack: int) -> np.ndarray:
@@ -235,7 +252,7 @@ def flow_window(num_frames: int, stack: int) -> np.ndarray:
 def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
                stack: int, progress: bool = False) -> FlowData:
   """Flows and head-velocity targets of the takes `names`."""
-  flows, windows, targets, take, frame = [], [], [], [], []
+  flows, windows, targets, take, frame, camera = [], [], [], [], [], []
   offset = 0
   for i, name in enumerate(tqdm.tqdm(names, desc="loading flow", unit="take",
                                      disable=not progress)):
@@ -245,6 +262,9 @@ def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
     if v.shape[0] != n:
       raise ValueError(f"take {name!r}: {n} flow frames but {v.shape[0]} "
                        "head_vels rows")
+    cam = ds.takes[name].get("cam_vels")
+    if cam is not None and np.shape(cam) == v.shape:
+      camera.append(np.asarray(cam, np.float32))
     flows.append(f.astype(np.float16))
     windows.append(flow_window(n, stack) + offset)
     targets.append(v)
@@ -255,7 +275,9 @@ def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
     raise ValueError("load_split: no takes")
   return FlowData(np.concatenate(flows), np.concatenate(windows),
                   np.concatenate(targets), np.concatenate(take),
-                  np.concatenate(frame), tuple(names))
+                  np.concatenate(frame), tuple(names),
+                  np.concatenate(camera) if len(camera) == len(names)
+                  else None)
 
 
 def fit_stats(data: FlowData) -> Stats:
@@ -282,6 +304,22 @@ def make_input(flows: jnp.ndarray, windows: jnp.ndarray,
   b, k, h, w, c = x.shape
   x = jnp.transpose(x, (0, 2, 3, 1, 4)).reshape(b, h, w, k * c)
   return x / flow_scale
+
+
+def mirror_example(x: jnp.ndarray, velocity: jnp.ndarray
+                   ) -> tuple[jnp.ndarray, jnp.ndarray]:
+  """The left-right mirror of network inputs and their head velocities.
+
+  Args:
+    x: (..., H, W, 2k) flows stacked on channels (u, v, u, v, ...).
+    velocity: (..., 6) head velocities in physical units.
+
+  Returns:
+    x with its columns reversed and every u channel negated; velocity times
+    `MIRROR_SIGN`.
+  """
+  sign = jnp.tile(jnp.array([-1.0, 1.0], x.dtype), x.shape[-1] // 2)
+  return x[..., :, ::-1, :] * sign, velocity * MIRROR_SIGN
 
 
 # ----------------------------------------------------------------------------
@@ -345,16 +383,25 @@ def make_train_chunk(model: model_lib.FlowNet,
   """
   flows = jnp.asarray(data.flows)
   windows = jnp.asarray(data.windows)
-  y_all = jnp.asarray((data.targets - stats.target_mean) / stats.target_std)
+  v_all = jnp.asarray(data.targets, jnp.float32)
+  mean = jnp.asarray(stats.target_mean)
+  std = jnp.asarray(stats.target_std)
   scale = jnp.asarray(stats.flow_scale)
   m = windows.shape[0]
 
   def step(state, key):
     k = jax.random.fold_in(key, state["step"])
-    idx = jax.random.randint(k, (config.batch_size,), 0, m)
+    k_idx, k_flip = jax.random.split(k)
+    idx = jax.random.randint(k_idx, (config.batch_size,), 0, m)
     x = make_input(flows, windows[idx], scale)
+    v = v_all[idx]
+    if config.mirror:
+      flip = jax.random.bernoulli(k_flip, 0.5, (config.batch_size,))
+      xm, vm = mirror_example(x, v)
+      x = jnp.where(flip[:, None, None, None], xm, x)
+      v = jnp.where(flip[:, None], vm, v)
     loss, grads = jax.value_and_grad(compute_loss)(state["params"], model, x,
-                                                   y_all[idx])
+                                                   (v - mean) / std)
     updates, opt_state = optimizer.update(grads, state["opt_state"],
                                           state["params"])
     params = optax.apply_updates(state["params"], updates)
@@ -414,17 +461,33 @@ def compute_rmse(pred: np.ndarray, target: np.ndarray,
           "per_dim": np.sqrt(np.mean(e ** 2, 0)).tolist()}
 
 
+BASELINES = ("constant_velocity", "zero_velocity", "mean_velocity",
+             "camera_velocity", "camera_constant_velocity")
+
+
+def _previous(x: np.ndarray, frame: np.ndarray) -> np.ndarray:
+  """x[t-1] within each take (frame 0 keeps x[0])."""
+  prev = np.roll(x, 1, axis=0)
+  first = frame == 0
+  prev[first] = x[first]
+  return prev
+
+
 def baseline_predictions(data: FlowData, train_mean: np.ndarray
                          ) -> dict[str, np.ndarray]:
-  """Ground-truth baselines (M, 6): constant velocity (v_t = v_{t-1}, frame
-  0 keeps v_0), zero velocity, the training mean."""
-  prev = np.roll(data.targets, 1, axis=0)
-  first = data.frame == 0
-  prev[first] = data.targets[first]
-  return {"constant_velocity": prev,
-          "zero_velocity": np.zeros_like(data.targets),
-          "mean_velocity": np.broadcast_to(train_mean,
-                                           data.targets.shape).copy()}
+  """Baselines (M, 6). Ground truth: constant velocity (v_t = v_{t-1},
+  frame 0 keeps v_0), zero velocity, the training mean. With a camera
+  track: its velocity over the same interval (`camera_velocity`) and its
+  previous one (`camera_constant_velocity`)."""
+  out = {"constant_velocity": _previous(data.targets, data.frame),
+         "zero_velocity": np.zeros_like(data.targets),
+         "mean_velocity": np.broadcast_to(train_mean,
+                                          data.targets.shape).copy()}
+  if data.camera is not None:
+    out["camera_velocity"] = np.asarray(data.camera, np.float32)
+    out["camera_constant_velocity"] = _previous(out["camera_velocity"],
+                                                data.frame)
+  return out
 
 
 def evaluate(predict_fn, params, stats: Stats, data: FlowData,
@@ -545,8 +608,9 @@ def _summary_writer(run_dir: str):
 
 
 def _log_eval(writer, step: int, ev: Mapping[str, Any]) -> None:
-  for method in ("cnn", "constant_velocity", "zero_velocity",
-                 "mean_velocity"):
+  for method in ("cnn",) + BASELINES:
+    if method not in ev:
+      continue
     for k in ("linear", "angular", "standardized"):
       writer.add_scalar(f"eval/{method}/rmse_{k}", ev[method][k], step)
 
