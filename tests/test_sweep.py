@@ -128,3 +128,21 @@ def test_vmapped_init_does_not_hang_on_two_cpus():
   res = json.loads(proc.stdout.strip().splitlines()[-1])
   assert res["members_differ"] > 0.1  # two seeds, two inits
   assert res["count"] == [0.0, 0.0]
+
+
+def test_write_results_marks_members_without_episodes(tmp_path):
+  from egokin.train.config import PPOConfig
+  members = [{"seed": 0}, {"seed": 1}]
+  nan = float("nan")
+  metrics = {"episode/return": np.array([[1.0, 3.0], [nan, nan]]),
+             "episode/success_rate": np.array([[1.0, 0.5], [nan, nan]]),
+             "episode/length": np.array([[4.0, 6.0], [nan, nan]])}
+  rows = sweep.write_results(str(tmp_path), PPOConfig(), {"seed": [0, 1]},
+                             members, metrics)
+  assert rows[0]["final_return"] == 3.0  # last fifth of 2 iterations: 1
+  results = json.loads((tmp_path / "results.json").read_text())
+  assert results[1]["final_return"] is None
+  md = (tmp_path / "results.md").read_text().splitlines()
+  assert md[-1] == "| 1 | 1 | - | - | - |" and md[-2] == "| 0 | 0 | 3 | 0.5 | 6 |"
+  rows = [json.loads(l) for l in open(tmp_path / "metrics.jsonl")]
+  assert len(rows) == 4 and rows[2]["episode/return"] is None

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from egokin.io import atomic_write_json
+from egokin.io import atomic_write_json, atomic_write_text
 from egokin.policies.networks import PPONetworks, make_ppo_networks
 from egokin.train.config import PPOConfig
 from egokin.train.ppo import make_train_state, make_train_step
@@ -214,13 +214,13 @@ def write_results(out_dir: str, cfg: PPOConfig, grid: dict,
   atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
   atomic_write_json(os.path.join(out_dir, "grid.json"), grid)
   num_iterations = next(iter(metrics.values())).shape[1]
-  with open(os.path.join(out_dir, "metrics.jsonl"), "w",
-            encoding="utf-8") as f:
-    for i, m in enumerate(members):
-      for it in range(num_iterations):
-        row = {"member": i, "iteration": it + 1, **m,
-               **{k: _clean(v[i, it]) for k, v in metrics.items()}}
-        f.write(json.dumps(row) + "\n")
+  jsonl = []
+  for i, m in enumerate(members):
+    for it in range(num_iterations):
+      row = {"member": i, "iteration": it + 1, **m,
+             **{k: _clean(v[i, it]) for k, v in metrics.items()}}
+      jsonl.append(json.dumps(row) + "\n")
+  atomic_write_text(os.path.join(out_dir, "metrics.jsonl"), "".join(jsonl))
   rows = summarize(members, metrics)
   atomic_write_json(os.path.join(out_dir, "results.json"),
                     [{k: (_clean(v) if isinstance(v, float) else v)
@@ -228,12 +228,17 @@ def write_results(out_dir: str, cfg: PPOConfig, grid: dict,
   cols = list(rows[0])
   lines = ["| " + " | ".join(cols) + " |",
            "|" + "|".join("---" for _ in cols) + "|"]
+  def cell(v):
+    if not isinstance(v, float):
+      return str(v)
+    return "-" if math.isnan(v) else f"{v:.4g}"
+
   for r in rows:
-    lines.append("| " + " | ".join(
-        f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
-        for c in cols) + " |")
-  with open(os.path.join(out_dir, "results.md"), "w", encoding="utf-8") as f:
-    f.write(f"# Sweep: {len(rows)} members, {num_iterations} iterations\n\n"
-            "final_return: mean episode return over the last fifth of the "
-            "iterations.\n\n" + "\n".join(lines) + "\n")
+    lines.append("| " + " | ".join(cell(r[c]) for c in cols) + " |")
+  atomic_write_text(
+      os.path.join(out_dir, "results.md"),
+      f"# Sweep: {len(rows)} members, {num_iterations} iterations\n\n"
+      "final_return: mean episode return over the last fifth of the "
+      "iterations (-: no episode ended in them).\n\n"
+      + "\n".join(lines) + "\n")
   return rows

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# One device call's work, in the order of what it unblocks (docs/GPU.md):
+#
+#   DEST=$OUT END_S=570 bash experiments/gpu_session_call.sh
+#
+# 1. `egokin bench sweep --members 8 --envs 256`: the vmapped sweep against 8
+#    sequential runs (docs/BENCHMARKS.md, "Sweeps");
+# 2. `egokin sweep` of experiments/sweep_grid_uhc.json (8 UHC members, 3
+#    iterations, 256 envs each): the sweep command itself on the GPU;
+# 3. `egokin bench uhc` rows: the humanoid alone with Brax's PPO beside it,
+#    and all four objects in one model (experiments/uhc_bench_call.sh
+#    settings, grouped row skipped: its compile takes minutes);
+# 4. what is left of END_S seconds: the grouped UHC training run
+#    (experiments/uhc_gpu_call.sh, RUN=/tmp/runs/uhc, packed to DEST/pack).
+# Every step is time-capped and writes its JSON as soon as it has one, so a
+# slow step cannot take the call.
+set -uo pipefail
+DEST=${DEST:?set DEST}
+END_S=${END_S:-570}
+mkdir -p "$DEST/bench"
+noise='warn|slow_operation|^\*+$|Very slow|^$'
+run() {
+  local cap=$1; shift
+  echo "== egokin $*" | tee -a "$DEST/bench/bench.log"
+  timeout -k 10 "$cap" python3 -m egokin.cli "$@" 2>&1 \
+    | grep -v -i -E "$noise" | tee -a "$DEST/bench/bench.log"
+}
+run 120 bench sweep --members 8 --envs 256 --iterations 2 \
+  --json "$DEST/bench/sweep.json"
+run 80 sweep experiments/uhc_cpu_smoke.json --env uhc \
+  --grid experiments/sweep_grid_uhc.json --out "$DEST/sweep_run" \
+  --iterations 3 --set num_envs=256 --set unroll_length=16
+common=(--envs 4096 --iterations 2 --unroll 16 --set num_epochs=5
+        --set num_minibatches=16)
+run 170 bench uhc "${common[@]}" --brax --json "$DEST/bench/uhc_bench_humanoid.json"
+run 150 bench uhc "${common[@]}" --objects chair,box,obstacle,platform \
+  --kinds sit,push,step,avoid,walk --clips 10 \
+  --json "$DEST/bench/uhc_bench_objects.json"
+left=$((END_S - SECONDS))
+echo "== training budget ${left}s" | tee -a "$DEST/bench/bench.log"
+if [ "$left" -gt 90 ]; then
+  RUN=${RUN:-/tmp/runs/uhc} BUDGET=$left CONFIG=experiments/uhc_h100_grouped.json \
+    PACK="$DEST/pack" EVAL_S=0 bash experiments/uhc_gpu_call.sh > "$DEST/train.log" 2>&1
+  tail -20 "$DEST/train.log"
+fi
