@@ -146,3 +146,28 @@ def test_write_results_marks_members_without_episodes(tmp_path):
   assert md[-1] == "| 1 | 1 | - | - | - |" and md[-2] == "| 0 | 0 | 3 | 0.5 | 6 |"
   rows = [json.loads(l) for l in open(tmp_path / "metrics.jsonl")]
   assert len(rows) == 4 and rows[2]["episode/return"] is None
+
+
+def test_uhc_sweep_builds_the_runs_own_env(tmp_path):
+  # `egokin sweep --env uhc` trains the env `egokin train uhc` would: with
+  # env.grouped, the grouped env (PPO values sweep; env.<field> values only
+  # on dataclass envs such as the toy, and the error says so).
+  from egokin.commands.sweep import _load_uhc
+  from egokin.envs.grouped import GroupedImitationEnv
+  from egokin.envs.imitation import ImitationEnv
+  run = {"motions": {"synth": {"n": 2, "seed": 0, "kinds": ["walk", "sit"],
+                               "min_seconds": 1, "max_seconds": 1.5}},
+         "env": {"objects": ["chair"], "grouped": True},
+         "ppo": {"num_envs": 4, "unroll_length": 2, "num_minibatches": 2}}
+  path = tmp_path / "run.json"
+  path.write_text(json.dumps(run))
+  env, cfg = _load_uhc(str(path), ["num_envs=6"])
+  assert isinstance(env, GroupedImitationEnv) and cfg.num_envs == 6
+  assert env.num_envs == 6
+  sweep.check_members(env, [{"policy_lr": 1e-4}])
+  with pytest.raises(ValueError, match="no float field"):
+    sweep.check_members(env, [{"env.termination_distance": 0.5}])
+  run["env"]["grouped"] = False
+  path.write_text(json.dumps(run))
+  env, _ = _load_uhc(str(path), [])
+  assert isinstance(env, ImitationEnv)

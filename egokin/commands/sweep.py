@@ -27,14 +27,15 @@ def _load_toy(path: str, overrides):
 
 
 def _load_uhc(path: str, overrides):
-  from egokin.envs.imitation import ImitationEnv
   from egokin.train import uhc
   run = uhc.load_run_config(path, [f"ppo.{o}" for o in overrides])
   lib = uhc.load_motions(run.motions)
   idx = lib.indices("train")
   if idx.size == 0:
     idx = list(range(lib.num_clips))
-  return ImitationEnv(lib.subset(idx), uhc.make_env_config(run.env)), run.ppo
+  # The run's own training env: with env.grouped, one model per object
+  # group, as `egokin train uhc` builds it.
+  return uhc.make_train_env(run, lib.subset(idx)), run.ppo
 
 
 def _sweep(args) -> int:
