@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call's work, in the order of what it unblocks (docs/GPU.md):
 #
-#   DEST=$OUT END_S=570 bash experiments/gpu_session_call.sh
+#   DEST=$OUT END_S=540 bash experiments/gpu_session_call.sh
 #
 # 1. `egokin bench sweep --members 8 --envs 256`: the vmapped sweep against 8
 #    sequential runs (docs/BENCHMARKS.md, "Sweeps");
@@ -14,10 +14,22 @@
 #    (experiments/uhc_gpu_call.sh, RUN=/tmp/runs/uhc, packed to DEST/pack).
 # Every step is time-capped and writes its JSON as soon as it has one, so a
 # slow step cannot take the call.
+#
+# XLA's compiled programs persist across calls: with JAX_COMPILATION_CACHE_DIR
+# set, a cache carried in as ${CACHE_IN}aa, ab, ... (e.g.
+# CACHE_IN=/path/jaxcache.tgz.part-) is unpacked first and
+# the cache is packed back as DEST/jaxcache.tgz.part-* (15 MB pieces, when
+# under 45 MB in all), so the next call on the same kind of card skips the
+# grouped env's minutes of compile. END_S leaves ~50 s of a 600 s call for
+# the export and the packing.
 set -uo pipefail
 DEST=${DEST:?set DEST}
-END_S=${END_S:-570}
+END_S=${END_S:-540}
 mkdir -p "$DEST/bench"
+cache=${JAX_COMPILATION_CACHE_DIR:-}
+if [ -n "$cache" ] && [ -n "${CACHE_IN:-}" ] && compgen -G "${CACHE_IN}*" >/dev/null; then
+  mkdir -p "$cache" && cat "${CACHE_IN}"* | tar xzf - -C "$cache" || true
+fi
 noise='warn|slow_operation|^\*+$|Very slow|^$'
 run() {
   local cap=$1; shift
@@ -42,4 +54,9 @@ if [ "$left" -gt 90 ]; then
   RUN=${RUN:-/tmp/runs/uhc} BUDGET=$left CONFIG=experiments/uhc_h100_grouped.json \
     PACK="$DEST/pack" EVAL_S=0 bash experiments/uhc_gpu_call.sh > "$DEST/train.log" 2>&1
   tail -20 "$DEST/train.log"
+fi
+if [ -n "$cache" ] && [ -d "$cache" ]; then
+  tar czf /tmp/jaxcache.tgz -C "$cache" . \
+    && [ "$(stat -c %s /tmp/jaxcache.tgz)" -lt 47185920 ] \
+    && split -b 15m /tmp/jaxcache.tgz "$DEST/jaxcache.tgz.part-"
 fi
