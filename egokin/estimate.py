@@ -105,10 +105,27 @@ def _packed(models: Models):
   if hit is None or hit[0] is not models:
     if len(_PACKED) > 8:
       _PACKED.clear()
-    hit = (models, (fast.pack_step(models.params), fast.pack_uhc(models.uhc),
-                    models.uhc))
+    hit = (models, (fast.pack_step(models.params, models.kin_cfg),
+                    fast.pack_uhc(models.uhc), models.uhc))
     _PACKED[id(models)] = hit
   return hit[1]
+
+
+FEATURE_TERMS = "feature_terms"
+
+
+def device_inputs(models: Models, inputs: Mapping[str, Any]
+                  ) -> dict[str, jnp.ndarray]:
+  """A take's inputs on the device for the per-frame call, with the
+  features' precomputed share of pi_step (`fast.feature_terms`, one matrix
+  product for the whole take) when the policy reads features."""
+  dev = {k: jnp.asarray(v) for k, v in inputs.items()
+         if k not in ("cam_pose_prev", FEATURE_TERMS)}
+  p_step = _packed(models)[0]
+  if "w_phi" in p_step:
+    dev[FEATURE_TERMS] = jax.jit(fast.feature_terms)(
+        p_step, jnp.asarray(dev["features"], jnp.float32))
+  return dev
 
 
 @functools.lru_cache(maxsize=8)
@@ -124,7 +141,8 @@ def _jitted_step(policy, uhc_static):
     nxt = {k: x[t + 1] for k, x in inputs.items()}
     nxt["cam_pose_prev"] = inputs["cam_pose"][t]
     c_t = ac.agent_centric_input(q, nxt, cfg)
-    carry, mean = fast.step(p_step, cfg, carry, c_t)
+    carry, mean = fast.step(p_step, cfg, carry, c_t,
+                            nxt.get(FEATURE_TERMS))
     target = ac.integrate(q, mean, getattr(cfg, "dt", ac.DT))
     action = fast.uhc_action(p_uhc, uhc, q, v, target)
     ctrl, wrench = uhc_controls(uhc, action, target)
@@ -216,8 +234,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   if progress:
     from tqdm.auto import tqdm  # pylint: disable=import-outside-toplevel
     frames = tqdm(frames, desc="estimate", unit="frame")
-  dev_inputs = {k: jnp.asarray(v) for k, v in inputs.items()
-                if k != "cam_pose_prev"}
+  dev_inputs = device_inputs(models, inputs)
   for t in frames:
     qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
     carry, out = step(packed, carry, qv, dev_inputs, t)

@@ -27,6 +27,17 @@ def test_fast_step_and_uhc_equal_the_modules():
   np.testing.assert_allclose(h_got, h_want, rtol=1e-5, atol=1e-5)
   np.testing.assert_allclose(a_got, a_want, rtol=1e-5, atol=1e-5)
   assert a_got.shape == (ac.ACTION_SIZE,)
+  # The features' share precomputed apart (estimate_take's path), from the
+  # frame's features or computed inside step: the same numbers.
+  cfg = policy.cfg
+  assert cfg.use_features
+  split = fast.pack_step(params, cfg)
+  assert split["w_i"].shape[1] == d - cfg.feature_dim
+  phi = c_t[ac.POSE_SIZE:ac.POSE_SIZE + cfg.feature_dim]
+  for terms in (fast.feature_terms(split, phi), None):
+    h_s, a_s = fast.step(split, cfg, h, c_t, terms)
+    np.testing.assert_allclose(h_s, h_want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(a_s, a_want, rtol=1e-5, atol=1e-5)
   q = jnp.zeros(76).at[2].set(0.93).at[3].set(1.0).at[10].set(0.3)
   v = 0.1 * jnp.ones(75)
   target = ac.integrate(q, a_want)

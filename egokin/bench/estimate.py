@@ -103,15 +103,15 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
 
   frame: the whole per-frame call of `estimate_take` (inputs on device, the
   state in and the controls out through the host, as there); pi_step:
-  `fast.step` (GRU + MLP); uhc_action: `fast.uhc_action` (the target's
+  `fast.step` (GRU + MLP, the features' share precomputed as in
+  `estimate_take`); uhc_action: `fast.uhc_action` (the target's
   forward kinematics, the observation, the MLP); agent_centric: T_AC;
   forward_kinematics: of one pose; empty: a jitted identity (the dispatch
   floor).
   """
   cfg = models.kin_cfg
   p_step, p_uhc, uhc = estimate._packed(models)  # pylint: disable=protected-access
-  dev = {k: jnp.asarray(v) for k, v in inputs.items()
-         if k != "cam_pose_prev"}
+  dev = estimate.device_inputs(models, inputs)
   q = jnp.asarray(qpos0, jnp.float32)
   v = jnp.zeros((C.NV,), jnp.float32)
   nxt = {k: x[1] for k, x in dev.items()}
@@ -125,13 +125,14 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
     _, out = step((p_step, p_uhc, uhc), carry, qv, dev, 0)
     return np.asarray(out)
 
-  pi = jax.jit(lambda p, h, x: fast.step(p, cfg, h, x))
+  terms = nxt.get(estimate.FEATURE_TERMS)
+  pi = jax.jit(lambda p, h, x, e: fast.step(p, cfg, h, x, e))
   act = jax.jit(lambda p, a, b, t: fast.uhc_action(p, uhc, a, b, t))
   tac = jax.jit(lambda a, i: ac.agent_centric_input(a, i, cfg))
   fk = jax.jit(kinematics.forward_kinematics)
   empty = jax.jit(lambda x: x)
   return {"frame": _ms_per_call(frame, (), calls),
-          "pi_step": _ms_per_call(pi, (p_step, carry, c_t), calls),
+          "pi_step": _ms_per_call(pi, (p_step, carry, c_t, terms), calls),
           "uhc_action": _ms_per_call(act, (p_uhc, q, v, q), calls),
           "agent_centric": _ms_per_call(tac, (q, nxt), calls),
           "forward_kinematics": _ms_per_call(fk, (q,), calls),
