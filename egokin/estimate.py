@@ -112,6 +112,7 @@ def _packed(models: Models):
 
 
 FEATURE_TERMS = "feature_terms"
+_feature_terms = jax.jit(fast.feature_terms)
 
 
 def device_inputs(models: Models, inputs: Mapping[str, Any]
@@ -123,7 +124,7 @@ def device_inputs(models: Models, inputs: Mapping[str, Any]
          if k not in ("cam_pose_prev", FEATURE_TERMS)}
   p_step = _packed(models)[0]
   if "w_phi" in p_step:
-    dev[FEATURE_TERMS] = jax.jit(fast.feature_terms)(
+    dev[FEATURE_TERMS] = _feature_terms(
         p_step, jnp.asarray(dev["features"], jnp.float32))
   return dev
 

@@ -7,9 +7,10 @@
 #    sequential runs (docs/BENCHMARKS.md, "Sweeps");
 # 2. `egokin sweep` of experiments/sweep_grid_uhc.json (8 UHC members, 3
 #    iterations, 256 envs each): the sweep command itself on the GPU;
-# 3. `egokin bench uhc` rows: the humanoid alone with Brax's PPO beside it,
-#    and all four objects in one model (experiments/uhc_bench_call.sh
-#    settings, grouped row skipped: its compile takes minutes);
+# 3. experiments/uhc_bench_call.sh with SKIP_GROUPED: the `egokin bench uhc`
+#    rows of the humanoid alone with Brax's PPO beside it, and of all four
+#    objects in one model (170 s per row; the grouped row is skipped, its
+#    compile takes minutes);
 # 4. what is left of END_S seconds: the grouped UHC training run
 #    (experiments/uhc_gpu_call.sh, RUN=/tmp/runs/uhc, packed to DEST/pack).
 # Every step is time-capped and writes its JSON as soon as it has one, so a
@@ -42,12 +43,10 @@ run 120 bench sweep --members 8 --envs 256 --iterations 2 \
 run 80 sweep experiments/uhc_cpu_smoke.json --env uhc \
   --grid experiments/sweep_grid_uhc.json --out "$DEST/sweep_run" \
   --iterations 3 --set num_envs=256 --set unroll_length=16
-common=(--envs 4096 --iterations 2 --unroll 16 --set num_epochs=5
-        --set num_minibatches=16)
-run 170 bench uhc "${common[@]}" --brax --json "$DEST/bench/uhc_bench_humanoid.json"
-run 150 bench uhc "${common[@]}" --objects chair,box,obstacle,platform \
-  --kinds sit,push,step,avoid,walk --clips 10 \
-  --json "$DEST/bench/uhc_bench_objects.json"
+# The bench uhc rows (step 3), from the script that owns their settings.
+echo "== experiments/uhc_bench_call.sh (SKIP_GROUPED)" | tee -a "$DEST/bench/bench.log"
+DEST="$DEST/bench" ROW_S=170 SKIP_GROUPED=1 bash experiments/uhc_bench_call.sh 2>&1 \
+  | grep -v -i -E "$noise" | tee -a "$DEST/bench/bench.log"
 left=$((END_S - SECONDS))
 echo "== training budget ${left}s" | tee -a "$DEST/bench/bench.log"
 if [ "$left" -gt 90 ]; then
