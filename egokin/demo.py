@@ -149,8 +149,8 @@ def demo_source(directory: str = DEMO_DIR):
   files = demo_files(directory)
   from egokin.features import extract  # pylint: disable=import-outside-toplevel
   if extract.default_checkpoint() is not None:
-    feats = extract.video_features(extract.load_encoder(),
-                                   files["video"])["features"]
+    feats = extract.video_features(extract.load_encoder(), files["video"],
+                                   files["camera"])["features"]
     n = int(take["qpos"].shape[0])
     if feats.shape[0] != n:
       raise ValueError(f"{files['video']}: {feats.shape[0]} frames, the "

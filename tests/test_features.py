@@ -128,6 +128,66 @@ def test_config_json_and_overrides(tmp_path):
     train_lib.apply_overrides(TINY, ["steps=many"])
 
 
+def test_camera_window_index():
+  # Two takes (frames 0-2 and 0-1), windows of 3 intervals, oldest first,
+  # clamped at each take's frame 0.
+  rows = train_lib.camera_window_index(np.array([0, 1, 2, 0, 1]), 3)
+  np.testing.assert_array_equal(
+      rows, [[0, 0, 0], [0, 0, 1], [0, 1, 2], [3, 3, 3], [3, 3, 4]])
+  np.testing.assert_array_equal(
+      train_lib.camera_window_index(np.array([0, 1]), 1), [[0], [1]])
+
+
+def test_camera_input_standardizes_and_mirrors():
+  stats = train_lib.Stats(np.arange(6.0, dtype=np.float32),
+                          np.full(6, 2.0, np.float32), np.float32(1))
+  camera = np.array([[1.0] * 6, [3.0] * 6], np.float32)
+  x = np.asarray(train_lib.camera_input(camera, np.array([[0, 1]]), stats))
+  want = np.concatenate([(1.0 - np.arange(6)) / 2, (3.0 - np.arange(6)) / 2])
+  np.testing.assert_allclose(x, want[None], rtol=1e-6)
+  sign = train_lib.MIRROR_SIGN[None]
+  xm = np.asarray(train_lib.camera_input(camera, np.array([[1, 1]]), stats,
+                                         sign))
+  v = 3.0 * train_lib.MIRROR_SIGN
+  np.testing.assert_allclose(xm[0, :6], (v - np.arange(6)) / 2, rtol=1e-6)
+
+
+def test_camera_branch_is_what_fits_a_camera_target():
+  """Target = the camera input, flow = fresh noise: only the fused network
+  can fit it (a flow-only one stays at the target's variance)."""
+  def final_loss(camera_dim):
+    net = model_lib.make_model((4, 8), 32, camera_dim=camera_dim)
+    x0 = jnp.zeros((16, 8, 8, 2))
+    c0 = jnp.zeros((16, 6)) if camera_dim else None
+    params = net.init(jax.random.PRNGKey(0), x0, c0)["params"]
+    opt = optax.adam(1e-2)
+
+    @jax.jit
+    def step(carry, key):
+      params, opt_state = carry
+      kx, kc = jax.random.split(key)
+      x = jax.random.normal(kx, (16, 8, 8, 2))
+      c = jax.random.normal(kc, (16, 6))
+      loss, g = jax.value_and_grad(train_lib.compute_loss)(
+          params, net, x, c, c if camera_dim else None)
+      u, opt_state = opt.update(g, opt_state)
+      return (optax.apply_updates(params, u), opt_state), loss
+
+    carry = (params, opt.init(params))
+    losses = []
+    for key in jax.random.split(jax.random.PRNGKey(1), 150):
+      carry, loss = step(carry, key)
+      losses.append(float(loss))
+    return float(np.mean(losses[-20:]))
+
+  fused, flow_only = final_loss(6), final_loss(0)
+  assert fused < 0.2, fused
+  assert flow_only > 0.7, flow_only
+  net = model_lib.make_model((4, 8), 32, camera_dim=6)
+  with pytest.raises(ValueError, match=r"camera input of shape \(B, 6\)"):
+    net.init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 8, 2)))
+
+
 @pytest.fixture(scope="module")
 def trained_run(tiny_dataset, tmp_path_factory):
   out = str(tmp_path_factory.mktemp("features") / "run")
@@ -228,3 +288,38 @@ def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
   assert manifest.features == path
   for take in ds.takes.values():
     assert take["of_features"].shape == (take["qpos"].shape[0], 512)
+
+
+def test_camera_fused_encoder(tiny_dataset, tmp_path):
+  """A camera_window encoder trains on the takes' cam_vels, refuses to run
+  without a camera track and reads one from `egokin features --camera`."""
+  from egokin import dataset
+  from egokin.observe import camera as camera_lib
+  config = dataclasses.replace(TINY, steps=2, camera_window=3)
+  run = str(tmp_path / "fused")
+  ev = train_lib.train(config, tiny_dataset, run, progress=False)
+  assert np.isfinite(ev["cnn"]["standardized"])
+  enc = extract.load_encoder(run)
+  assert enc.config.camera_window == 3
+  ds, manifest = dataset.load_dataset(tiny_dataset)
+  files = manifest.takes["crouch-02"]
+  flow = dataset.take_flow(files)
+  with pytest.raises(ValueError, match="camera_window=3.*--camera"):
+    extract.encode_flow(enc, flow)
+  cam = np.asarray(ds.takes["crouch-02"]["cam_vels"], np.float32)
+  phi, vel = extract.encode_flow(enc, flow, cam)
+  assert phi.shape == (flow.shape[0], 512) and vel.shape == (flow.shape[0], 6)
+  phi2, _ = extract.encode_flow(enc, flow, cam + 1.0)
+  assert np.max(np.abs(phi2 - phi)) > 1e-4  # the track is an input
+  with pytest.raises(ValueError, match="video has"):
+    extract.encode_flow(enc, flow, cam[: flow.shape[0] // 2])
+  out = tmp_path / "take.npz"
+  args = _features_parser().parse_args(
+      ["features", files.video, "--camera", files.camera, "--checkpoint", run,
+       "--out", str(out)])
+  assert args.func(args) == 0
+  track = camera_lib.head_velocities(
+      camera_lib.read_trajectory(files.camera).pose)
+  want, _ = extract.encode_flow(enc, flow, track)
+  with np.load(out) as z:
+    np.testing.assert_allclose(z["features"], want, atol=1e-3)

@@ -15,7 +15,8 @@ a run's latest checkpoint (its config.json is the default config).
 
 `features` writes per-frame features of a video: take.npz with "features"
 (T, D), "head_vels_pred" (T, 6) and, with --camera, the camera track
-("camera_time", "camera_pose", "camera_vels"). With --dataset it writes
+("camera_time", "camera_pose", "camera_vels"); a camera-fused encoder
+(trained with `camera_window` > 0) needs --camera, its input. With --dataset it writes
 DIR/features.pkl for every take of a dataset instead. The checkpoint
 defaults to the repository's assets/features/.
 
@@ -115,7 +116,8 @@ def register(subparsers) -> argparse.ArgumentParser:
   p.add_argument("video", nargs="?", default=None, metavar="VIDEO",
                  help="a video file (resized, resampled to 30 fps)")
   p.add_argument("--camera", default=None, metavar="CSV",
-                 help="camera trajectory CSV (time,x,y,z,qw,qx,qy,qz)")
+                 help="camera trajectory CSV (time,x,y,z,qw,qx,qy,qz); "
+                 "required by a camera-fused encoder (camera_window > 0)")
   p.add_argument("--checkpoint", default=None, metavar="RUN",
                  help="feature checkpoint directory (default: the shipped "
                       "assets/features/)")

@@ -7,7 +7,10 @@ video like the training data were made (`egokin.observe.video.read_video`
 resized to the config's flow size, resampled to 30 fps), computes its flow
 with the config's method and runs the encoder in fixed-size batches. Frame t
 gets phi_t (T, D) and the CNN's head velocity (T, 6), describing the motion
-from frame t to t+1 (`egokin.features.train.flow_window`).
+from frame t to t+1 (`egokin.features.train.flow_window`). A camera-fused
+encoder (`FeatureConfig.camera_window` > 0) also needs the take's camera
+track: `encode_flow(..., camera_vels)`, `video_features(..., camera=CSV)`,
+and for a dataset its takes' `cam_vels`.
 """
 
 from __future__ import annotations
@@ -87,7 +90,30 @@ def load_encoder(path: str | os.PathLike | None = None) -> Encoder:
                  train_lib.make_predict(model))
 
 
-def encode_flow(encoder: Encoder, flow: np.ndarray
+def align_camera(camera_vels: np.ndarray, num_frames: int,
+                 what: str = "camera track") -> np.ndarray:
+  """A camera track's (M, 6) velocities cut or edge-padded to the video's
+  T frames (a track at most one frame short, e.g. a missing last pose, is
+  padded; a longer one is cut).
+
+  Raises:
+    ValueError: not (M, 6), or more than one frame shorter than the video.
+  """
+  v = np.asarray(camera_vels, np.float32)
+  if v.ndim != 2 or v.shape[1] != train_lib.VEL_DIM:
+    raise ValueError(f"{what}: expected camera velocities of shape (T, 6), "
+                     f"got {v.shape}")
+  if v.shape[0] < num_frames - 1 or v.shape[0] == 0:
+    raise ValueError(f"{what}: {v.shape[0]} frames at 30 fps, but the video "
+                     f"has {num_frames}; the camera-fused encoder needs the "
+                     "track over the whole video")
+  if v.shape[0] < num_frames:
+    v = np.concatenate([v, v[-1:]])
+  return v[:num_frames]
+
+
+def encode_flow(encoder: Encoder, flow: np.ndarray,
+                camera_vels: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
   """Features of one take's flow.
 
@@ -95,19 +121,36 @@ def encode_flow(encoder: Encoder, flow: np.ndarray
     encoder: from `load_encoder`.
     flow: (T, H, W, 2) pixels, at the encoder's flow size
       (`egokin.observe.flow` convention).
+    camera_vels: (T, 6) the take's camera-track velocities
+      (`egokin.observe.camera.head_velocities` of the track, the dataset's
+      `cam_vels`); needed by a camera-fused encoder, ignored otherwise.
 
   Returns:
     (phi (T, D) float32, head velocity (T, 6) float32 in m/s and rad/s).
+
+  Raises:
+    ValueError: a flow of another size, or a camera-fused encoder without
+      `camera_vels`.
   """
   flow = np.asarray(flow)
   fc = encoder.config.flow_config()
   if flow.ndim != 4 or flow.shape[1:] != (fc.height, fc.width, 2):
     raise ValueError(f"flow: expected shape (T, {fc.height}, {fc.width}, 2) "
                      f"(the encoder's flow size), got {flow.shape}")
+  n = encoder.config.camera_window
+  cam = rows = None
+  if n:
+    if camera_vels is None:
+      raise ValueError(
+          f"{encoder.path}: this encoder fuses the camera track "
+          f"(camera_window={n}); pass the take's camera trajectory "
+          "(`egokin features VIDEO --camera traj.csv`)")
+    cam = align_camera(camera_vels, flow.shape[0])
+    rows = train_lib.camera_window_index(np.arange(flow.shape[0]), n)
   windows = train_lib.flow_window(flow.shape[0], encoder.config.flow_stack)
   vel, phi = train_lib.predict(encoder.predict_fn, encoder.params,
                                encoder.stats, flow.astype(np.float16),
-                               windows, encoder.config.infer_batch)
+                               windows, encoder.config.infer_batch, cam, rows)
   return phi, vel
 
 
@@ -136,8 +179,11 @@ def video_features(encoder: Encoder, video: str | os.PathLike,
   from egokin.observe import flow as flow_lib
   # pylint: enable=import-outside-toplevel
   traj = None if camera is None else camera_lib.read_trajectory(camera)
+  cam_vels = None if traj is None else camera_lib.head_velocities(traj.pose)
   flow = flow_lib.video_flow(video, encoder.config.flow_config(), cache_dir)
-  phi, vel = encode_flow(encoder, flow)
+  if cam_vels is not None and encoder.config.camera_window:
+    cam_vels = align_camera(cam_vels, flow.shape[0], os.fspath(camera))
+  phi, vel = encode_flow(encoder, flow, cam_vels)
   out = {"features": phi, "head_vels_pred": vel, "fps": np.float64(FPS)}
   if traj is not None:
     out["camera_time"] = traj.time
@@ -176,10 +222,20 @@ def write_dataset_features(dataset_dir: str, encoder: Encoder,
   if encoder.embed_dim != authors.FEATURE_DIM:
     raise ValueError(f"{encoder.path}: embed_dim {encoder.embed_dim}, but the "
                      f"authors' of_features are {authors.FEATURE_DIM} wide")
+  ds = None
+  if encoder.config.camera_window:
+    ds, _ = dataset_lib.load_dataset(dataset_dir)
   feats = {}
   for name, files in tqdm.tqdm(manifest.takes.items(), desc="features",
                                unit="take", disable=not progress):
-    phi, _ = encode_flow(encoder, dataset_lib.take_flow(files))
+    cam = None
+    if ds is not None:
+      cam = ds.takes[name].get("cam_vels")
+      if cam is None:
+        raise ValueError(f"{dataset_dir}: take {name!r} has no 'cam_vels' "
+                         f"(T, 6), which the camera-fused encoder "
+                         f"{encoder.path} needs")
+    phi, _ = encode_flow(encoder, dataset_lib.take_flow(files), cam)
     feats[name] = phi
   path = os.path.join(dataset_dir, dataset_lib.FEATURES_PICKLE)
   eio.atomic_pickle_dump(path, feats, protocol=4)

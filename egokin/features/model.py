@@ -14,6 +14,12 @@ input is the flow stack flow[t+2-k .. t+1] (k = `flow_stack`, indices
 clamped into the take) concatenated on channels, divided by a flow scale,
 so that phi_t describes the camera motion from frame t to t+1, the same
 time index as the forward-difference `head_vels[t]`.
+
+Camera fusion (`camera_dim` > 0): the camera track's velocities over the
+last few intervals (the VIO-like trajectory a deployed system has, standardized like the
+targets and flattened, `egokin.features.train.camera_input`) go through a
+small dense layer and join the pooled flow features before the embedding,
+so phi_t carries the metric scale a monocular flow field lacks.
 """
 
 from __future__ import annotations
@@ -62,12 +68,17 @@ class FlowNet(nn.Module):
       standardized).
     stem_stride: the stem's stride: 2 (3x3 conv) or more (a k x k conv of
       stride k, "patchify", much cheaper on CPU).
+    camera_dim: size of the camera-track input (6 x window); 0 for a
+      flow-only network.
+    camera_hidden: width of the camera branch's dense layer.
   """
 
   widths: Sequence[int] = (16, 32, 64, 128)
   embed_dim: int = 512
   out_dim: int = 6
   stem_stride: int = 2
+  camera_dim: int = 0
+  camera_hidden: int = 64
 
   def setup(self):
     s, k = self.stem_stride, max(3, self.stem_stride)
@@ -75,28 +86,42 @@ class FlowNet(nn.Module):
                         use_bias=False)
     self.stem_norm = nn.GroupNorm(num_groups=_groups(self.widths[0]))
     self.blocks = [BasicBlock(w) for w in self.widths[1:]]
+    if self.camera_dim:
+      self.camera_fc = nn.Dense(self.camera_hidden)
     self.embed = nn.Dense(self.embed_dim)
     self.head = nn.Dense(self.out_dim)
 
-  def encode(self, x: jnp.ndarray) -> jnp.ndarray:
-    """(B, H, W, C) scaled flow -> (B, embed_dim) embedding phi."""
+  def encode(self, x: jnp.ndarray,
+             camera: jnp.ndarray | None = None) -> jnp.ndarray:
+    """(B, H, W, C) scaled flow [+ (B, camera_dim) camera input] ->
+    (B, embed_dim) embedding phi."""
     y = nn.relu(self.stem_norm(self.stem(x)))
     for block in self.blocks:
       y = block(y)
-    return nn.relu(self.embed(jnp.mean(y, axis=(1, 2))))
+    g = jnp.mean(y, axis=(1, 2))
+    if self.camera_dim:
+      if camera is None or camera.shape[-1] != self.camera_dim:
+        raise ValueError(f"FlowNet: expected a camera input of shape "
+                         f"(B, {self.camera_dim}), got "
+                         f"{None if camera is None else camera.shape}")
+      g = jnp.concatenate([g, nn.relu(self.camera_fc(camera))], axis=-1)
+    return nn.relu(self.embed(g))
 
-  def __call__(self, x: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    phi = self.encode(x)
+  def __call__(self, x: jnp.ndarray, camera: jnp.ndarray | None = None
+               ) -> tuple[jnp.ndarray, jnp.ndarray]:
+    phi = self.encode(x, camera)
     return self.head(phi), phi
 
 
 def make_model(widths: Sequence[int], embed_dim: int, out_dim: int = 6,
-               stem_stride: int = 2) -> FlowNet:
+               stem_stride: int = 2, camera_dim: int = 0) -> FlowNet:
   if len(widths) < 1 or any(int(w) <= 0 for w in widths):
     raise ValueError(f"widths must be positive channel counts, got {widths}")
   if embed_dim <= 0:
     raise ValueError(f"embed_dim must be positive, got {embed_dim}")
   if stem_stride < 1:
     raise ValueError(f"stem_stride must be >= 1, got {stem_stride}")
+  if camera_dim < 0:
+    raise ValueError(f"camera_dim must be >= 0, got {camera_dim}")
   return FlowNet(tuple(int(w) for w in widths), int(embed_dim), int(out_dim),
-                 int(stem_stride))
+                 int(stem_stride), int(camera_dim))

@@ -16,11 +16,21 @@ TensorBoard scalars `train/loss`, `train/lr`, `eval/*`), saves orbax
 checkpoints every `checkpoint_every` steps under OUT/checkpoints/<step>/
 (with the config as OUT/config.json beside them) and evaluates.
 
+Camera fusion (`camera_window` = n > 0): the network also sees the
+take's camera track (`cam_vels`, the VIO-like estimate a deployed system
+has): its velocities over the n intervals ending with the current one
+(`camera_window_index`), standardized with the target statistics
+(`camera_input`). A monocular flow field fixes the translation only up to
+the scene's depth; the track gives the metric scale and the flow the
+current interval's detail, so the two together can be more precise than
+either.
+
 Augmentation (`mirror`): each training example is flipped left-right with
 probability 1/2 (`mirror_example`): the image columns reversed, the
 horizontal flow negated, and the targets of the mirrored motion, the
 heading-frame lateral velocity, head roll rate and yaw rate negated
-(`MIRROR_SIGN`; the head camera's image x is the head's lateral axis).
+(`MIRROR_SIGN`; the head camera's image x is the head's lateral axis), and
+so are the camera-track inputs.
 
 Evaluation (`evaluate`) on held-out takes (the dataset's test split):
 head-velocity RMSE of the CNN against three baselines that see ground
@@ -80,6 +90,7 @@ class FeatureConfig:
   stem_stride: int = 2  # 2: 3x3 conv stem; k > 2: k x k patchify stem
   flow_stack: int = 1  # consecutive flows per input (1 or 2)
   mirror: bool = False  # left-right mirror augmentation (probability 1/2)
+  camera_window: int = 0  # camera-track intervals fed with the flow (0: flow only)
   learning_rate: float = 1e-3  # adamw peak, warmup + cosine decay
   warmup_steps: int = 100
   weight_decay: float = 1e-4
@@ -105,6 +116,9 @@ class FeatureConfig:
     if not self.widths or any(w <= 0 for w in self.widths):
       raise ValueError(f"FeatureConfig.widths must be positive, got "
                        f"{self.widths}")
+    if self.camera_window < 0:
+      raise ValueError(f"FeatureConfig.camera_window must be >= 0, got "
+                       f"{self.camera_window}")
     if self.learning_rate <= 0 or self.weight_decay < 0:
       raise ValueError("FeatureConfig: learning_rate must be > 0 and "
                        "weight_decay >= 0")
@@ -280,6 +294,56 @@ def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
                   else None)
 
 
+def camera_window_index(frame: np.ndarray, n: int) -> np.ndarray:
+  """Rows (M, n) of each example's camera-track window.
+
+  Args:
+    frame: (M,) frame index of each example in its take; the examples of a
+      take are consecutive rows (as `load_split` lays them out).
+    n: intervals per window.
+
+  Returns:
+    int32 row indices i-n+1 .. i of the same take (clamped at its frame 0),
+    oldest first.
+  """
+  frame = np.asarray(frame, np.int64)
+  offsets = np.arange(1 - n, 1)[None, :]
+  rows = np.arange(frame.shape[0])[:, None]
+  return (rows + np.maximum(offsets, -frame[:, None])).astype(np.int32)
+
+
+def camera_input(camera: jnp.ndarray, rows: jnp.ndarray, stats: Stats,
+                 sign: jnp.ndarray | None = None) -> jnp.ndarray:
+  """The camera branch's input of a batch.
+
+  Args:
+    camera: (M, 6) camera-track velocities, m/s and rad/s.
+    rows: (B, n) rows of each example's window (`camera_window_index`).
+    stats: the target statistics standardize the velocities.
+    sign: optional (B, 6) per-example factor (the mirror's `MIRROR_SIGN`,
+      or ones).
+
+  Returns:
+    (B, 6n) float32: the window's standardized velocities, oldest first.
+  """
+  v = jnp.asarray(camera, jnp.float32)[rows]  # (B, n, 6)
+  if sign is not None:
+    v = v * sign[:, None, :]
+  v = (v - jnp.asarray(stats.target_mean)) / jnp.asarray(stats.target_std)
+  return v.reshape(v.shape[0], -1)
+
+
+def require_camera(data: FlowData, config: "FeatureConfig",
+                   what: str) -> None:
+  """Raises unless `data` has the camera track a camera-fused config needs."""
+  if config.camera_window and data.camera is None:
+    raise ValueError(
+        f"{what}: FeatureConfig.camera_window={config.camera_window} needs "
+        "every take's camera track (the dataset key 'cam_vels', shape "
+        "(T, 6), as `egokin synth dataset --camera-noise vio` writes); "
+        "some takes have none")
+
+
 def fit_stats(data: FlowData) -> Stats:
   mean = data.targets.mean(0)
   std = np.maximum(data.targets.std(0), 1e-3)
@@ -342,21 +406,25 @@ def learning_rate(config: FeatureConfig, step: int) -> float:
 
 def make_model(config: FeatureConfig) -> model_lib.FlowNet:
   return model_lib.make_model(config.widths, config.embed_dim, VEL_DIM,
-                              config.stem_stride)
+                              config.stem_stride,
+                              VEL_DIM * config.camera_window)
 
 
 def init_state(config: FeatureConfig, model: model_lib.FlowNet,
                optimizer: optax.GradientTransformation,
                input_shape: tuple[int, int, int]) -> dict[str, Any]:
   """{"step", "params", "opt_state"} at step 0; input_shape (H, W, C)."""
+  cam = (jnp.zeros((1, VEL_DIM * config.camera_window))
+         if config.camera_window else None)
   params = model.init(jax.random.PRNGKey(config.seed),
-                      jnp.zeros((1,) + tuple(input_shape)))["params"]
+                      jnp.zeros((1,) + tuple(input_shape)), cam)["params"]
   return {"step": jnp.asarray(0, jnp.int32), "params": params,
           "opt_state": optimizer.init(params)}
 
 
 def compute_loss(params, model: model_lib.FlowNet, x: jnp.ndarray,
-                 y: jnp.ndarray) -> jnp.ndarray:
+                 y: jnp.ndarray, camera: jnp.ndarray | None = None
+                 ) -> jnp.ndarray:
   """MSE of standardized head velocities.
 
   Args:
@@ -364,11 +432,12 @@ def compute_loss(params, model: model_lib.FlowNet, x: jnp.ndarray,
     model: the FlowNet.
     x: (B, H, W, C) network input (`make_input`).
     y: (B, 6) standardized targets.
+    camera: (B, 6n) camera input (`camera_input`) of a camera-fused model.
 
   Returns:
     () mean over batch and dimensions of (prediction - y)^2.
   """
-  pred, _ = model.apply({"params": params}, x)
+  pred, _ = model.apply({"params": params}, x, camera)
   return jnp.mean(jnp.square(pred - y))
 
 
@@ -381,9 +450,14 @@ def make_train_chunk(model: model_lib.FlowNet,
   uniformly with `fold_in(key, s)`. `n` is static (one compile per chunk
   length).
   """
+  require_camera(data, config, "training data")
   flows = jnp.asarray(data.flows)
   windows = jnp.asarray(data.windows)
   v_all = jnp.asarray(data.targets, jnp.float32)
+  if config.camera_window:
+    cam_all = jnp.asarray(data.camera, jnp.float32)
+    cam_rows = jnp.asarray(camera_window_index(data.frame,
+                                               config.camera_window))
   mean = jnp.asarray(stats.target_mean)
   std = jnp.asarray(stats.target_std)
   scale = jnp.asarray(stats.flow_scale)
@@ -395,13 +469,17 @@ def make_train_chunk(model: model_lib.FlowNet,
     idx = jax.random.randint(k_idx, (config.batch_size,), 0, m)
     x = make_input(flows, windows[idx], scale)
     v = v_all[idx]
+    sign = jnp.ones((config.batch_size, VEL_DIM), jnp.float32)
     if config.mirror:
       flip = jax.random.bernoulli(k_flip, 0.5, (config.batch_size,))
       xm, vm = mirror_example(x, v)
       x = jnp.where(flip[:, None, None, None], xm, x)
       v = jnp.where(flip[:, None], vm, v)
+      sign = jnp.where(flip[:, None], jnp.asarray(MIRROR_SIGN), sign)
+    cam = (camera_input(cam_all, cam_rows[idx], stats, sign)
+           if config.camera_window else None)
     loss, grads = jax.value_and_grad(compute_loss)(state["params"], model, x,
-                                                   (v - mean) / std)
+                                                   (v - mean) / std, cam)
     updates, opt_state = optimizer.update(grads, state["opt_state"],
                                           state["params"])
     params = optax.apply_updates(state["params"], updates)
@@ -419,26 +497,40 @@ def make_train_chunk(model: model_lib.FlowNet,
 
 
 def make_predict(model: model_lib.FlowNet):
-  """Jitted (params, x (B, H, W, C)) -> (velocity std (B, 6), phi (B, D))."""
-  return jax.jit(lambda params, x: model.apply({"params": params}, x))
+  """Jitted (params, x (B, H, W, C)[, camera (B, 6n)]) ->
+  (velocity std (B, 6), phi (B, D))."""
+  return jax.jit(lambda params, x, camera=None: model.apply(
+      {"params": params}, x, camera))
 
 
 def predict(predict_fn, params, stats: Stats, flows: np.ndarray,
-            windows: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
+            windows: np.ndarray, batch: int, camera: np.ndarray | None = None,
+            camera_rows: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
   """Head velocities (M, 6) in m/s, rad/s and embeddings (M, D).
 
-  Batches are padded to `batch` so the encoder compiles once.
+  A camera-fused encoder also takes `camera` (the (M', 6) track velocities)
+  and `camera_rows` ((M, n) rows of each example's window,
+  `camera_window_index`). Batches are padded to `batch` so the encoder
+  compiles once.
   """
   flows = jnp.asarray(flows)
+  if (camera is None) != (camera_rows is None):
+    raise ValueError("predict: pass both camera and camera_rows, or neither")
   vel, phi = [], []
   m = windows.shape[0]
   for s in range(0, m, batch):
     w = windows[s:s + batch]
     n = w.shape[0]
+    rows = None if camera_rows is None else camera_rows[s:s + batch]
     if n < batch:
       w = np.concatenate([w, np.repeat(w[-1:], batch - n, 0)])
+      if rows is not None:
+        rows = np.concatenate([rows, np.repeat(rows[-1:], batch - n, 0)])
+    cam = (None if rows is None else
+           camera_input(camera, jnp.asarray(rows), stats))
     v, p = predict_fn(params, make_input(flows, jnp.asarray(w),
-                                         stats.flow_scale))
+                                         stats.flow_scale), cam)
     vel.append(np.asarray(v)[:n])
     phi.append(np.asarray(p)[:n])
   vel = np.concatenate(vel) * stats.target_std + stats.target_mean
@@ -491,10 +583,20 @@ def baseline_predictions(data: FlowData, train_mean: np.ndarray
 
 
 def evaluate(predict_fn, params, stats: Stats, data: FlowData,
-             batch: int) -> dict[str, Any]:
-  """RMSE of the CNN and of the baselines on `data` (frames t >= 1)."""
+             batch: int, camera_window: int = 0) -> dict[str, Any]:
+  """RMSE of the CNN and of the baselines on `data` (frames t >= 1).
+
+  `camera_window` > 0: the encoder is camera-fused and sees `data.camera`
+  over that many intervals."""
+  cam = rows = None
+  if camera_window:
+    if data.camera is None:
+      raise ValueError(f"evaluate: a camera-fused encoder (camera_window="
+                       f"{camera_window}) needs the takes' camera track "
+                       "('cam_vels')")
+    cam, rows = data.camera, camera_window_index(data.frame, camera_window)
   pred, _ = predict(predict_fn, params, stats, data.flows, data.windows,
-                    batch)
+                    batch, cam, rows)
   keep = data.frame >= 1
   out = {"frames": int(keep.sum()), "takes": list(data.names),
          "cnn": compute_rmse(pred[keep], data.targets[keep],
@@ -646,6 +748,8 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
                      f"{len(ds.train)} / {len(ds.test)})")
   train_data = load_split(ds, manifest, ds.train, config.flow_stack, progress)
   test_data = load_split(ds, manifest, ds.test, config.flow_stack, progress)
+  require_camera(train_data, config, f"{data_dir} (train split)")
+  require_camera(test_data, config, f"{data_dir} (test split)")
   model = make_model(config)
   optimizer = make_optimizer(config)
   h, w = train_data.flows.shape[1:3]
@@ -682,14 +786,14 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
         save_checkpoint(out_dir, config, state, stats)
         last_saved = step
         ev = evaluate(predict_fn, state["params"], stats, test_data,
-                      config.infer_batch)
+                      config.infer_batch, config.camera_window)
         _log_eval(writer, step, ev)
   finally:
     bar.close()
   if last_saved != step:
     save_checkpoint(out_dir, config, state, stats)
   ev = evaluate(predict_fn, state["params"], stats, test_data,
-                config.infer_batch)
+                config.infer_batch, config.camera_window)
   ev["step"] = step
   ev["data"] = os.path.abspath(data_dir)
   ev["train_takes"] = list(ds.train)
