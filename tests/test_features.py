@@ -152,6 +152,24 @@ def test_camera_input_standardizes_and_mirrors():
   np.testing.assert_allclose(xm[0, :6], (v - np.arange(6)) / 2, rtol=1e-6)
 
 
+def test_camera_filter_recovers_a_linear_track_model():
+  rng = np.random.default_rng(0)
+  cam = rng.normal(size=(60, 6)).astype(np.float32)
+  frame = np.concatenate([np.arange(30), np.arange(30)])
+  rows = train_lib.camera_window_index(frame, 2)
+  # head velocity = 0.5 * (current + previous interval) + 1
+  targets = 0.5 * cam[rows].sum(1) + 1.0
+  data = train_lib.FlowData(np.zeros((60, 2, 2, 2), np.float16),
+                            np.zeros((60, 1), np.int32), targets,
+                            np.repeat([0, 1], 30).astype(np.int32), frame,
+                            ("a", "b"),
+                            cam)
+  f = train_lib.fit_camera_filter(data, 2, ridge=0.0)
+  np.testing.assert_allclose(train_lib.apply_camera_filter(f, data), targets,
+                             atol=1e-4)
+  assert train_lib.fit_camera_filter(data._replace(camera=None), 2) is None
+
+
 def test_camera_branch_is_what_fits_a_camera_target():
   """Target = the camera input, flow = fresh noise: only the fused network
   can fit it (a flow-only one stays at the target's variance)."""

@@ -38,7 +38,11 @@ truth: constant velocity (v_t = v_{t-1}), zero velocity and the training
 mean; and, for takes with a camera track (`cam_vels`, the VIO-like
 estimate), two baselines a deployed system could run: the camera track's
 own velocity over the same interval, and its constant-velocity
-extrapolation (cam_vels[t-1]). Frame 0 of each take is left out for all of
+extrapolation (cam_vels[t-1]), and a linear filter of the track
+(`camera_window_linear`: ridge regression from the track's velocities over
+the last n intervals, the camera branch's input, to the head velocity, fit
+on the training split; n = `camera_window`, or `CAMERA_FILTER_WINDOW` for
+a flow-only model), what the track alone gives. Frame 0 of each take is left out for all of
 them (the constant velocity baselines have no previous frame there). RMSEs are reported in
 physical units: `linear` over the 3 linear components (m/s), `angular`
 over the 3 angular ones (rad/s), and `standardized` over all 6 in units of
@@ -73,6 +77,8 @@ VEL_DIM = 6
 # times this (x is the head's and heading frame's lateral axis; angular
 # velocity is a pseudo-vector, so its components in the mirror plane flip).
 MIRROR_SIGN = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0], np.float32)
+# Intervals of the camera-track linear-filter baseline of a flow-only model.
+CAMERA_FILTER_WINDOW = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -554,7 +560,40 @@ def compute_rmse(pred: np.ndarray, target: np.ndarray,
 
 
 BASELINES = ("constant_velocity", "zero_velocity", "mean_velocity",
-             "camera_velocity", "camera_constant_velocity")
+             "camera_velocity", "camera_constant_velocity",
+             "camera_window_linear")
+
+
+class CameraFilter(NamedTuple):
+  """A linear filter of the camera track: head velocity (6,) =
+  [window (6n,), 1] @ weights."""
+
+  weights: np.ndarray  # (6n + 1, 6)
+  window: int  # n
+
+
+def _camera_design(data: FlowData, n: int) -> np.ndarray:
+  rows = camera_window_index(data.frame, n)
+  x = np.asarray(data.camera, np.float64)[rows].reshape(rows.shape[0], -1)
+  return np.concatenate([x, np.ones((x.shape[0], 1))], axis=1)
+
+
+def fit_camera_filter(data: FlowData, n: int,
+                      ridge: float = 1e-3) -> CameraFilter | None:
+  """Ridge regression of the targets on the camera track's last n interval
+  velocities (frames t >= 1); None when `data` has no camera track."""
+  if data.camera is None:
+    return None
+  keep = data.frame >= 1
+  x = _camera_design(data, n)[keep]
+  y = np.asarray(data.targets, np.float64)[keep]
+  a = x.T @ x + ridge * x.shape[0] * np.eye(x.shape[1])
+  return CameraFilter(np.linalg.solve(a, x.T @ y).astype(np.float32), n)
+
+
+def apply_camera_filter(f: CameraFilter, data: FlowData) -> np.ndarray:
+  """(M, 6) the filter's head velocities for every example of `data`."""
+  return (_camera_design(data, f.window) @ f.weights).astype(np.float32)
 
 
 def _previous(x: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -583,11 +622,13 @@ def baseline_predictions(data: FlowData, train_mean: np.ndarray
 
 
 def evaluate(predict_fn, params, stats: Stats, data: FlowData,
-             batch: int, camera_window: int = 0) -> dict[str, Any]:
+             batch: int, camera_window: int = 0,
+             camera_filter: CameraFilter | None = None) -> dict[str, Any]:
   """RMSE of the CNN and of the baselines on `data` (frames t >= 1).
 
   `camera_window` > 0: the encoder is camera-fused and sees `data.camera`
-  over that many intervals."""
+  over that many intervals. `camera_filter` (`fit_camera_filter` on the
+  training split) adds the `camera_window_linear` baseline."""
   cam = rows = None
   if camera_window:
     if data.camera is None:
@@ -601,7 +642,10 @@ def evaluate(predict_fn, params, stats: Stats, data: FlowData,
   out = {"frames": int(keep.sum()), "takes": list(data.names),
          "cnn": compute_rmse(pred[keep], data.targets[keep],
                              stats.target_std)}
-  for k, v in baseline_predictions(data, stats.target_mean).items():
+  preds = baseline_predictions(data, stats.target_mean)
+  if camera_filter is not None and data.camera is not None:
+    preds["camera_window_linear"] = apply_camera_filter(camera_filter, data)
+  for k, v in preds.items():
     out[k] = compute_rmse(v[keep], data.targets[keep], stats.target_std)
   return out
 
@@ -750,6 +794,8 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
   test_data = load_split(ds, manifest, ds.test, config.flow_stack, progress)
   require_camera(train_data, config, f"{data_dir} (train split)")
   require_camera(test_data, config, f"{data_dir} (test split)")
+  camera_filter = fit_camera_filter(
+      train_data, config.camera_window or CAMERA_FILTER_WINDOW)
   model = make_model(config)
   optimizer = make_optimizer(config)
   h, w = train_data.flows.shape[1:3]
@@ -786,14 +832,15 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
         save_checkpoint(out_dir, config, state, stats)
         last_saved = step
         ev = evaluate(predict_fn, state["params"], stats, test_data,
-                      config.infer_batch, config.camera_window)
+                      config.infer_batch, config.camera_window,
+                      camera_filter)
         _log_eval(writer, step, ev)
   finally:
     bar.close()
   if last_saved != step:
     save_checkpoint(out_dir, config, state, stats)
   ev = evaluate(predict_fn, state["params"], stats, test_data,
-                config.infer_batch, config.camera_window)
+                config.infer_batch, config.camera_window, camera_filter)
   ev["step"] = step
   ev["data"] = os.path.abspath(data_dir)
   ev["train_takes"] = list(ds.train)
