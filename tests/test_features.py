@@ -298,7 +298,14 @@ def test_features_errors(trained_run, tmp_path):
 def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
   from egokin import dataset
   run, _ = trained_run
-  exported = train_lib.export_checkpoint(run, str(tmp_path / "export"))
+  from egokin.commands import export as export_cmd
+  parser = argparse.ArgumentParser()
+  export_cmd.register(parser.add_subparsers(dest="command"))
+  exported = str(tmp_path / "export")
+  args = parser.parse_args(["export", "features", "--run", run,
+                            "--out", exported])
+  assert args.func(args) == 0
+  assert "opt_state" not in train_lib.restore_checkpoint(exported)
   enc = extract.load_encoder(exported)
   assert enc.step == 4
   path = extract.write_dataset_features(tiny_dataset, enc, progress=False)

@@ -2,6 +2,7 @@
 
     egokin export uhc --run RUN [--out assets/uhc] [--eval EVAL.json]
     egokin export kinpoly --run RUN [--out assets/kinpoly/<stage>]
+    egokin export features --run RUN --out DIR
 
 Writes OUT/uhc.npz (policy weights and observation statistics, float32)
 and OUT/uhc.json (sizes, action mapping, and provenance: the run's config
@@ -12,6 +13,11 @@ later stages read.
 `export kinpoly` writes an Alg. 1 (sl) or Alg. 2 (dyna) run's newest
 weights without the optimiser state (`egokin.train.kinpoly_sl.export_kinpoly`):
 OUT/kinpoly.npz, OUT/config.json, OUT/export.json (stage, run, eval.json).
+
+`export features` writes a feature-CNN run's latest checkpoint for inference
+(`egokin.features.train.export_checkpoint`: params and normalisation, no
+optimiser state; config.json and eval.json beside), the form of the shipped
+assets/features/, which `egokin features --checkpoint OUT` reads.
 """
 
 from __future__ import annotations
@@ -51,6 +57,17 @@ def _export_kinpoly(args) -> int:
   return 0
 
 
+def _export_features(args) -> int:
+  import os
+
+  from egokin.features import train as features_train
+  out = features_train.export_checkpoint(args.run, args.out)
+  size = sum(os.path.getsize(os.path.join(d, f))
+             for d, _, files in os.walk(out) for f in files)
+  print(f"egokin export features: {args.run} -> {out} ({size / 1e6:.1f} MB)")
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("export", help="export a trained stage as an "
                             "asset")
@@ -67,3 +84,10 @@ def register(subparsers) -> None:
   k.add_argument("--out", help="directory (default: assets/kinpoly/sl or "
                  "assets/kinpoly/dyna, by the run's stage)")
   k.set_defaults(func=_export_kinpoly)
+  f = sub.add_parser("features", help="a feature-CNN run's encoder")
+  f.add_argument("--run", required=True,
+                 help="`egokin train features` run dir")
+  f.add_argument("--out", required=True,
+                 help="directory (assets/features/ is the shipped default "
+                 "encoder)")
+  f.set_defaults(func=_export_features)
