@@ -348,3 +348,25 @@ def test_camera_fused_encoder(tiny_dataset, tmp_path):
   want, _ = extract.encode_flow(enc, flow, track)
   with np.load(out) as z:
     np.testing.assert_allclose(z["features"], want, atol=1e-3)
+
+
+def test_shipped_camera_encoder():
+  """assets/features_camera: the fused encoder FEATURES.md measures; its
+  recorded held-out error beats the constant-velocity baseline's, and it
+  runs only with a camera track."""
+  path = os.path.join(os.path.dirname(extract.DEFAULT_CHECKPOINT),
+                      "features_camera")
+  enc = extract.load_encoder(path)
+  assert enc.config.camera_window == 8 and enc.embed_dim == 512
+  import json
+  with open(os.path.join(path, "eval.json")) as f:
+    ev = json.load(f)
+  assert ev["step"] == 8000
+  assert ev["cnn"]["standardized"] < ev["constant_velocity"]["standardized"]
+  assert ev["cnn"]["angular"] < 0.5 * ev["constant_velocity"]["angular"]
+  fc = enc.config.flow_config()
+  flow = np.zeros((4, fc.height, fc.width, 2), np.float32)
+  with pytest.raises(ValueError, match="camera_window=8"):
+    extract.encode_flow(enc, flow)
+  phi, vel = extract.encode_flow(enc, flow, np.zeros((4, 6), np.float32))
+  assert phi.shape == (4, 512) and np.all(np.isfinite(vel))
