@@ -179,16 +179,19 @@ def video_features(encoder: Encoder, video: str | os.PathLike,
   from egokin.observe import flow as flow_lib
   # pylint: enable=import-outside-toplevel
   traj = None if camera is None else camera_lib.read_trajectory(camera)
-  cam_vels = None if traj is None else camera_lib.head_velocities(traj.pose)
+  track_vels = (None if traj is None
+                else camera_lib.head_velocities(traj.pose))
   flow = flow_lib.video_flow(video, encoder.config.flow_config(), cache_dir)
-  if cam_vels is not None and encoder.config.camera_window:
-    cam_vels = align_camera(cam_vels, flow.shape[0], os.fspath(camera))
+  cam_vels = track_vels
+  if track_vels is not None and encoder.config.camera_window:
+    # Aligned here so that a length error names the CSV.
+    cam_vels = align_camera(track_vels, flow.shape[0], os.fspath(camera))
   phi, vel = encode_flow(encoder, flow, cam_vels)
   out = {"features": phi, "head_vels_pred": vel, "fps": np.float64(FPS)}
   if traj is not None:
     out["camera_time"] = traj.time
     out["camera_pose"] = traj.pose
-    out["camera_vels"] = camera_lib.head_velocities(traj.pose)
+    out["camera_vels"] = track_vels
   return out
 
 

@@ -339,12 +339,12 @@ def camera_input(camera: jnp.ndarray, rows: jnp.ndarray, stats: Stats,
   return v.reshape(v.shape[0], -1)
 
 
-def require_camera(data: FlowData, config: "FeatureConfig",
-                   what: str) -> None:
-  """Raises unless `data` has the camera track a camera-fused config needs."""
-  if config.camera_window and data.camera is None:
+def require_camera(data: FlowData, camera_window: int, what: str) -> None:
+  """Raises unless `data` has the camera track a camera-fused encoder
+  (`camera_window` > 0) needs."""
+  if camera_window and data.camera is None:
     raise ValueError(
-        f"{what}: FeatureConfig.camera_window={config.camera_window} needs "
+        f"{what}: FeatureConfig.camera_window={camera_window} needs "
         "every take's camera track (the dataset key 'cam_vels', shape "
         "(T, 6), as `egokin synth dataset --camera-noise vio` writes); "
         "some takes have none")
@@ -456,7 +456,7 @@ def make_train_chunk(model: model_lib.FlowNet,
   uniformly with `fold_in(key, s)`. `n` is static (one compile per chunk
   length).
   """
-  require_camera(data, config, "training data")
+  require_camera(data, config.camera_window, "training data")
   flows = jnp.asarray(data.flows)
   windows = jnp.asarray(data.windows)
   v_all = jnp.asarray(data.targets, jnp.float32)
@@ -629,12 +629,9 @@ def evaluate(predict_fn, params, stats: Stats, data: FlowData,
   `camera_window` > 0: the encoder is camera-fused and sees `data.camera`
   over that many intervals. `camera_filter` (`fit_camera_filter` on the
   training split) adds the `camera_window_linear` baseline."""
+  require_camera(data, camera_window, "evaluate")
   cam = rows = None
   if camera_window:
-    if data.camera is None:
-      raise ValueError(f"evaluate: a camera-fused encoder (camera_window="
-                       f"{camera_window}) needs the takes' camera track "
-                       "('cam_vels')")
     cam, rows = data.camera, camera_window_index(data.frame, camera_window)
   pred, _ = predict(predict_fn, params, stats, data.flows, data.windows,
                     batch, cam, rows)
@@ -792,8 +789,9 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
                      f"{len(ds.train)} / {len(ds.test)})")
   train_data = load_split(ds, manifest, ds.train, config.flow_stack, progress)
   test_data = load_split(ds, manifest, ds.test, config.flow_stack, progress)
-  require_camera(train_data, config, f"{data_dir} (train split)")
-  require_camera(test_data, config, f"{data_dir} (test split)")
+  require_camera(train_data, config.camera_window,
+                 f"{data_dir} (train split)")
+  require_camera(test_data, config.camera_window, f"{data_dir} (test split)")
   camera_filter = fit_camera_filter(
       train_data, config.camera_window or CAMERA_FILTER_WINDOW)
   model = make_model(config)
