@@ -88,8 +88,9 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
 
 
 def _step_fn(models: Models):
-  """Jitted (packed, carry, qv, inputs, t) -> (carry, out): one frame of the
-  closed loop, compiled once per policy and UHC settings (cached)."""
+  """Jitted (packed, carry, gh, qv, inputs, t) -> (carry, out): one frame of
+  the closed loop (gh: `fast.recurrent_terms` of carry), compiled once per
+  policy and UHC settings (cached)."""
   u = models.uhc
   return _jitted_step(models.policy, (u.normalize_observations, u.obs_clip,
                                       u.activation, u.residual_force_scale,
@@ -113,6 +114,7 @@ def _packed(models: Models):
 
 FEATURE_TERMS = "feature_terms"
 _feature_terms = jax.jit(fast.feature_terms)
+_recurrent_terms = jax.jit(fast.recurrent_terms)
 
 
 def device_inputs(models: Models, inputs: Mapping[str, Any]
@@ -134,7 +136,7 @@ def _jitted_step(policy, uhc_static):
   del uhc_static  # the cache key: the UHC's static fields
   cfg = policy.cfg
 
-  def f(packed, carry, qv, inputs, t):
+  def f(packed, carry, gh, qv, inputs, t):
     # One host -> device transfer (qv: qpos and qvel) and one back (out) per
     # frame; the take's inputs stay on the device, indexed here.
     p_step, p_uhc, uhc = packed
@@ -143,7 +145,7 @@ def _jitted_step(policy, uhc_static):
     nxt["cam_pose_prev"] = inputs["cam_pose"][t]
     c_t = ac.agent_centric_input(q, nxt, cfg)
     carry, mean = fast.step(p_step, cfg, carry, c_t,
-                            nxt.get(FEATURE_TERMS))
+                            nxt.get(FEATURE_TERMS), gh)
     target = ac.integrate(q, mean, getattr(cfg, "dt", ac.DT))
     action = fast.uhc_action(p_uhc, uhc, q, v, target)
     ctrl, wrench = uhc_controls(uhc, action, target)
@@ -194,7 +196,8 @@ def initial_pose(models: Models, inputs: Mapping[str, np.ndarray]):
 
 def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
                   qpos0: np.ndarray | None = None, scene=None,
-                  progress: bool = False) -> dict[str, np.ndarray]:
+                  progress: bool = False,
+                  overlap: bool = True) -> dict[str, np.ndarray]:
   """One take on C MuJoCo: see the module docstring.
 
   Args:
@@ -204,6 +207,10 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     qpos0: first pose (76,); default pi_init's.
     scene: a `build_scene` result holding the take's object (default: one
       built for it).
+    progress: a progress bar over the frames.
+    overlap: compute the GRU's recurrent product of the next frame while
+      the physics runs (default); False waits for it first (the same
+      numbers; `egokin bench estimate` times both).
   Returns:
     {"qpos": (T, 76) simulated, "target": (T, 76) kinematic targets (row 0
     = qpos0), "obj_pose": (T, 7) the main object's simulated pose (zeros
@@ -236,10 +243,16 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     from tqdm.auto import tqdm  # pylint: disable=import-outside-toplevel
     frames = tqdm(frames, desc="estimate", unit="frame")
   dev_inputs = device_inputs(models, inputs)
+  gh = _recurrent_terms(packed[0], carry)
   for t in frames:
     qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
-    carry, out = step(packed, carry, qv, dev_inputs, t)
+    carry, out = step(packed, carry, gh, qv, dev_inputs, t)
     out = np.asarray(out, np.float64)
+    # The next frame's recurrent product needs only the new carry: dispatched
+    # now (asynchronously), XLA computes it while the physics below runs.
+    gh = _recurrent_terms(packed[0], carry)
+    if not overlap:
+      gh.block_until_ready()
     tgt = out[C.NU + 6:]
     physics.mujoco_policy_step(m, d, out[:C.NU], out[C.NU:C.NU + 6],
                                root_body=root)

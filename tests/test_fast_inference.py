@@ -34,8 +34,11 @@ def test_fast_step_and_uhc_equal_the_modules():
   split = fast.pack_step(params, cfg)
   assert split["w_i"].shape[1] == d - cfg.feature_dim
   phi = c_t[ac.POSE_SIZE:ac.POSE_SIZE + cfg.feature_dim]
-  for terms in (fast.feature_terms(split, phi), None):
-    h_s, a_s = fast.step(split, cfg, h, c_t, terms)
+  # And the recurrent product passed in (computed apart, as estimate_take
+  # overlaps it with the physics) or computed inside step.
+  for terms, gh in ((fast.feature_terms(split, phi), None),
+                    (None, None), (None, fast.recurrent_terms(split, h))):
+    h_s, a_s = fast.step(split, cfg, h, c_t, terms, gh)
     np.testing.assert_allclose(h_s, h_want, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(a_s, a_want, rtol=1e-5, atol=1e-5)
   q = jnp.zeros(76).at[2].set(0.93).at[3].set(1.0).at[10].set(0.3)
@@ -53,7 +56,7 @@ def test_bench_estimate_reports_each_part_of_a_frame():
       overrides=("step_gru=16", "step_mlp=8", "init_gru=8", "init_mlp=8"))
   r = bench_estimate.run(frames=5, repeats=1, models=models, calls=3)
   assert r["frames"] == 5
-  assert set(r["calls_ms"]) == {"frame", "pi_step", "uhc_action",
+  assert set(r["calls_ms"]) == {"frame", "recurrent", "pi_step", "uhc_action",
                                 "agent_centric", "forward_kinematics",
                                 "empty"}
   for k, v in r["calls_ms"].items():

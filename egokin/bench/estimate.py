@@ -102,7 +102,9 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
   """ms per jitted call of one frame's parts (one sample each, frame 0).
 
   frame: the whole per-frame call of `estimate_take` (inputs on device, the
-  state in and the controls out through the host, as there); pi_step:
+  state in and the controls out through the host, as there; without the
+  GRU's recurrent product, which `estimate_take` overlaps with the physics);
+  recurrent: that product (`fast.recurrent_terms`); pi_step:
   `fast.step` (GRU + MLP, the features' share precomputed as in
   `estimate_take`); uhc_action: `fast.uhc_action` (the target's
   forward kinematics, the observation, the MLP); agent_centric: T_AC;
@@ -121,8 +123,10 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
   step = estimate._step_fn(models)  # pylint: disable=protected-access
   qv = np.concatenate([qpos0, np.zeros(C.NV)]).astype(np.float32)
 
+  gh = estimate._recurrent_terms(p_step, carry)  # pylint: disable=protected-access
+
   def frame():
-    _, out = step((p_step, p_uhc, uhc), carry, qv, dev, 0)
+    _, out = step((p_step, p_uhc, uhc), carry, gh, qv, dev, 0)
     return np.asarray(out)
 
   terms = nxt.get(estimate.FEATURE_TERMS)
@@ -131,7 +135,9 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
   tac = jax.jit(lambda a, i: ac.agent_centric_input(a, i, cfg))
   fk = jax.jit(kinematics.forward_kinematics)
   empty = jax.jit(lambda x: x)
+  rec = estimate._recurrent_terms  # pylint: disable=protected-access
   return {"frame": _ms_per_call(frame, (), calls),
+          "recurrent": _ms_per_call(rec, (p_step, carry), calls),
           "pi_step": _ms_per_call(pi, (p_step, carry, c_t, terms), calls),
           "uhc_action": _ms_per_call(act, (p_uhc, q, v, q), calls),
           "agent_centric": _ms_per_call(tac, (q, nxt), calls),
@@ -142,7 +148,8 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
 def run(frames: int = 300, repeats: int = 3, batch: int = 0,
         models: estimate.Models | None = None, seed: int = 0,
         overrides=(), calls: int = 0) -> dict:
-  """Frames/s of single-take C MuJoCo estimation and the bare physics;
+  """Frames/s of single-take C MuJoCo estimation and the bare physics (and
+  of the estimation without the recurrent product's overlap, `_no_overlap`);
   with `batch`, MJX batched estimation; with `calls`, `call_times` over
   that many calls each (in ms, under "calls_ms")."""
   models = default_models(seed, overrides) if models is None else models
@@ -156,19 +163,26 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
   q0 = np.asarray(lib.qpos[0, 0], np.float64)
   estimate.estimate_take(models, {k: v[:3] for k, v in inputs.items()},
                          qpos0=q0, scene=scene)  # compile
-  pipe, bare = [], []
-  for _ in range(repeats):
+  pipe, serial, bare = [], [], []
+  for _ in range(repeats):  # interleaved, so that load changes hit all three
     t0 = time.perf_counter()
     estimate.estimate_take(models, inputs, qpos0=q0, scene=scene)
     pipe.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    estimate.estimate_take(models, inputs, qpos0=q0, scene=scene,
+                           overlap=False)
+    serial.append(time.perf_counter() - t0)
     bare.append(bare_physics(scene, q0, n - 1))
   t_pipe, t_bare = float(np.median(pipe)), float(np.median(bare))
+  t_serial = float(np.median(serial))
   out = {"machine": f"{platform.machine()} {jax.devices()[0].device_kind}",
          "date": time.strftime("%Y-%m-%d"), "frames": n - 1,
          "models": models.source,
          "cpu_pipeline_fps": (n - 1) / t_pipe,
          "cpu_bare_physics_fps": (n - 1) / t_bare,
-         "pipeline_over_physics": t_pipe / t_bare}
+         "pipeline_over_physics": t_pipe / t_bare,
+         "cpu_pipeline_fps_no_overlap": (n - 1) / t_serial,
+         "no_overlap_over_physics": t_serial / t_bare}
   if calls:
     out["calls_ms"] = call_times(models, inputs, q0, calls)
   if batch:

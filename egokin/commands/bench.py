@@ -105,7 +105,10 @@ def _estimate(args) -> int:
         f"{r['models']}")
   print(f"C MuJoCo single take: pipeline {r['cpu_pipeline_fps']:.0f} "
         f"frames/s, bare physics {r['cpu_bare_physics_fps']:.0f} frames/s, "
-        f"pipeline / physics time {r['pipeline_over_physics']:.2f}")
+        f"pipeline / physics time {r['pipeline_over_physics']:.2f} "
+        f"(without the recurrent overlap: "
+        f"{r['cpu_pipeline_fps_no_overlap']:.0f} frames/s, "
+        f"{r['no_overlap_over_physics']:.2f})")
   if "calls_ms" in r:
     print("ms per jitted call: " + ", ".join(
         f"{k} {v:.3f}" for k, v in r["calls_ms"].items()))

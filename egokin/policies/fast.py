@@ -16,7 +16,10 @@ input gates and of the MLP's first layer can be computed for a whole take
 in one matrix product before the closed loop (`feature_terms`): `pack_step`
 keeps those weight columns apart, and `step` given a frame's precomputed
 terms reads only the remaining columns per frame (a quarter fewer weights
-through memory; per-frame timings in docs/BENCHMARKS.md).
+through memory; per-frame timings in docs/BENCHMARKS.md). Likewise the
+GRU's recurrent product W_h h_t depends only on the previous step's carry:
+`recurrent_terms` computes it apart, so `estimate_take` dispatches it
+(asynchronously) before the frame's physics and the two overlap.
 """
 
 from __future__ import annotations
@@ -98,11 +101,19 @@ def feature_terms(packed: dict, features: jnp.ndarray) -> jnp.ndarray:
   return x @ packed["w_phi"].T
 
 
-def step(packed: dict, cfg, carry, c_t, terms=None):
+def recurrent_terms(packed: dict, carry: jnp.ndarray) -> jnp.ndarray:
+  """The GRU's recurrent gate pre-activations W_h h (3H,) of a carry: they
+  depend on the previous step only, so a caller can compute them while the
+  physics of the frame runs (`estimate_take` does)."""
+  return packed["w_h"] @ carry
+
+
+def step(packed: dict, cfg, carry, c_t, terms=None, gh=None):
   """`KinematicPolicy.step` for one sample: (carry, action_mean (82,)).
 
   With split packed weights (`pack_step(params, cfg)`), `terms` is the
   frame's `feature_terms` of c_t's features (computed here when None).
+  `gh`: `recurrent_terms(packed, carry)`, computed here when None.
   """
   x = (c_t - packed["mean"]) / packed["std"]
   hdim = carry.shape[-1]
@@ -118,7 +129,8 @@ def step(packed: dict, cfg, carry, c_t, terms=None):
     x_in = x
     gi = packed["w_i"] @ x + packed["b_i"]
     extra = 0.0
-  gh = packed["w_h"] @ carry
+  if gh is None:
+    gh = recurrent_terms(packed, carry)
   r = jax.nn.sigmoid(gi[:hdim] + gh[:hdim])
   z = jax.nn.sigmoid(gi[hdim:2 * hdim] + gh[hdim:2 * hdim])
   n = jnp.tanh(gi[2 * hdim:] + r * (gh[2 * hdim:] + packed["b_hn"]))
