@@ -120,3 +120,99 @@ def batched_policy_step(mx: mjx.Model, d: mjx.Data, ctrl: jnp.ndarray,
   step = functools.partial(mjx_policy_step, root_body=root_body,
                            n_substeps=n_substeps)
   return jax.vmap(step, in_axes=(None, 0, 0, 0))(mx, d, ctrl, root_wrench)
+
+
+class MujocoBatch:
+  """Policy steps of a batch of envs on C MuJoCo, for jitted code.
+
+  The CPU backend of the envs (`ImitationConfig.backend = "mujoco"`): on a
+  CPU, C MuJoCo steps this humanoid 10-25x faster than MJX does
+  (docs/BENCHMARKS.md), so the envs keep their jitted, vmapped form and hand
+  only the physics to C MuJoCo through `jax.pure_callback`
+  (`mujoco_callback_policy_step`). The envs of a call are stepped on a
+  `mujoco.rollout` thread pool (the GIL released), `nthread` threads.
+
+  The state crosses in float32 (the envs' precision) and is stepped in
+  float64. Each policy step starts the constraint solver cold
+  (`qacc_warmstart` zero, as `mujoco.rollout` returns no final warm start);
+  with that the result equals `mujoco_policy_step` from a zero warm start
+  (tests/test_physics_parity.py).
+  """
+
+  def __init__(self, m: mujoco.MjModel, nthread: int | None = None,
+               n_substeps: int = 15):
+    import os  # pylint: disable=import-outside-toplevel
+    from mujoco import rollout  # pylint: disable=import-outside-toplevel
+    self.model = m
+    self.n_substeps = int(n_substeps)
+    self.nthread = int(nthread or os.cpu_count() or 1)
+    self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+    self._pool = rollout.Rollout(nthread=self.nthread)
+    s = mujoco.mjtState
+    self._state_spec = s.mjSTATE_FULLPHYSICS
+    self._nstate = mujoco.mj_stateSize(m, self._state_spec)
+    # Offsets of time, qpos, qvel in a full-physics state (bit order).
+    self._qpos_at = mujoco.mj_stateSize(m, s.mjSTATE_TIME)
+    self._qvel_at = self._qpos_at + m.nq
+    self._control_spec = (s.mjSTATE_CTRL | s.mjSTATE_XFRC_APPLIED
+                          | s.mjSTATE_MOCAP_POS | s.mjSTATE_MOCAP_QUAT)
+
+  def __del__(self):
+    pool = getattr(self, "_pool", None)
+    if pool is not None:
+      pool.close()
+
+  def step(self, time, qpos, qvel, ctrl, xfrc, mocap_pos, mocap_quat):
+    """numpy (B, ...) state and controls -> (qpos (B, nq), qvel (B, nv)),
+    float32, after `n_substeps` physics steps with the controls held."""
+    m = self.model
+    b = qpos.shape[0]
+    state = np.zeros((b, self._nstate))
+    state[:, 0] = time
+    state[:, self._qpos_at:self._qvel_at] = qpos
+    state[:, self._qvel_at:self._qvel_at + m.nv] = qvel
+    control = np.concatenate(
+        [ctrl.reshape(b, -1), xfrc.reshape(b, -1),
+         mocap_pos.reshape(b, -1), mocap_quat.reshape(b, -1)],
+        axis=1).astype(np.float64)[:, None]
+    out, _ = self._pool.rollout(
+        m, self._datas, state, control,
+        control_spec=self._control_spec, nstep=self.n_substeps,
+        initial_warmstart=np.zeros((b, m.nv)))
+    last = out[:, -1]
+    return (last[:, self._qpos_at:self._qvel_at].astype(np.float32),
+            last[:, self._qvel_at:self._qvel_at + m.nv].astype(np.float32))
+
+
+def mujoco_callback_policy_step(batch: MujocoBatch, d: mjx.Data,
+                                ctrl: jnp.ndarray, root_wrench: jnp.ndarray,
+                                root_body: int = 1) -> mjx.Data:
+  """`mjx_policy_step` with the physics on C MuJoCo (`MujocoBatch`).
+
+  Pure from JAX's side (`jax.pure_callback`); under `vmap` the callback
+  receives the whole batch at once. Only qpos, qvel, ctrl, xfrc_applied,
+  time and a zeroed qacc_warmstart of `d` change.
+  """
+  world = heading_wrench_to_world(d.qpos[3:7], root_wrench)
+  xfrc = jnp.zeros_like(d.xfrc_applied).at[root_body].set(world)
+  shapes = (jax.ShapeDtypeStruct(d.qpos.shape, jnp.float32),
+            jax.ShapeDtypeStruct(d.qvel.shape, jnp.float32))
+
+  def host(time, qpos, qvel, ctrl, xfrc, mpos, mquat):
+    single = qpos.ndim == 1
+    if single:
+      time, qpos, qvel, ctrl, xfrc, mpos, mquat = (
+          np.asarray(x)[None] for x in (time, qpos, qvel, ctrl, xfrc, mpos,
+                                        mquat))
+    args = [np.asarray(x, np.float64) for x in (time, qpos, qvel, ctrl, xfrc,
+                                                mpos, mquat)]
+    q, v = batch.step(*args)
+    return (q[0], v[0]) if single else (q, v)
+
+  qpos, qvel = jax.pure_callback(
+      host, shapes, d.time, d.qpos, d.qvel, ctrl, xfrc, d.mocap_pos,
+      d.mocap_quat, vmap_method="broadcast_all")
+  dt = batch.model.opt.timestep * batch.n_substeps
+  return d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, xfrc_applied=xfrc,
+                   time=d.time + dt,
+                   qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))

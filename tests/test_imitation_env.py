@@ -146,3 +146,44 @@ def test_objects_are_placed_from_the_clip(library):
     other = "box" if obj == "chair" else "chair"
     assert float(jnp.linalg.norm(
         s.data.mocap_pos[env.scene.ids.object_mocap[other]][:2])) > 30
+
+
+def test_mujoco_backend_is_c_mujoco(library):
+  """backend="mujoco": the env's policy step is C MuJoCo's. From reset
+  states (a sit clip's chair placed by mocap), the batched and the single
+  step give the qpos of `physics.mujoco_policy_step` on an MjData holding
+  the same state and controls (zero warm start), to float32 rounding."""
+  import mujoco
+
+  from egokin import physics
+  env = ImitationEnv(library, ImitationConfig(objects=("chair",),
+                                              backend="mujoco"))
+  m = env.scene.model
+  sit = int(np.flatnonzero(np.asarray(library.obj_class)
+                           == objs.OBJECTS["chair"].class_id)[0])
+  s = jax.vmap(lambda c: env.reset_to(c, 0))(jnp.asarray([sit, 0]))
+  a = 0.05 * jax.random.normal(jax.random.PRNGKey(4), (2, env.action_size))
+  s1 = jax.jit(jax.vmap(env.step))(s, a)
+  single = jax.jit(env.step)(jax.tree.map(lambda x: x[0], s), a[0])
+  np.testing.assert_array_equal(single.data.qpos, s1.data.qpos[0])
+  assert not np.any(np.asarray(s1.done))
+  for i in range(2):
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(s.data.qpos[i])
+    d.qvel[:] = np.asarray(s.data.qvel[i])
+    d.mocap_pos[:] = np.asarray(s.data.mocap_pos[i])
+    d.mocap_quat[:] = np.asarray(s.data.mocap_quat[i])
+    ctrl, wrench = env._ctrl_and_wrench(  # pylint: disable=protected-access
+        a[i], s.info["clip"][i], s.info["frame"][i])
+    physics.mujoco_policy_step(m, d, np.asarray(ctrl, np.float64),
+                               np.asarray(wrench, np.float64),
+                               root_body=int(env.scene.ids.pelvis))
+    np.testing.assert_allclose(np.asarray(s1.data.qpos[i]), d.qpos,
+                               atol=2e-5)
+  # The chair is where the clip puts it, not parked.
+  k = env.scene.ids.object_mocap["chair"]
+  np.testing.assert_allclose(np.asarray(s.data.mocap_pos[0, k, :2]),
+                             np.asarray(library.obj_pose[sit, 0, :2]),
+                             atol=1e-6)
+  with pytest.raises(ValueError, match="backend"):
+    ImitationEnv(library, ImitationConfig(objects=(), backend="warp"))

@@ -43,10 +43,18 @@ def test_train_uhc_smoke(trained_run):
     (["env.fall_dist=0.3"], "unknown env setting"),
     (["num_envs=3"], "section.key=value"),
     (["gpu.x=1"], "unknown section"),
+    (["env.backend=warp"], "env.backend"),
+    (["env.backend=mujoco", "env.grouped=true"], "needs no grouping"),
 ])
 def test_bad_overrides(sets, match):
   with pytest.raises(ValueError, match=match):
     uhc.load_run_config(SMOKE, sets)
+
+
+def test_backend_setting_reaches_the_env_config():
+  cfg = uhc.load_run_config(SMOKE, ["env.backend=mujoco"])
+  assert uhc.make_env_config(cfg.env).backend == "mujoco"
+  assert uhc.make_env_config(uhc.load_run_config(SMOKE).env).backend == "mjx"
 
 
 def test_missing_config_file(tmp_path):

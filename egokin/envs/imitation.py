@@ -19,6 +19,11 @@ State`; vmap at the edge), following `egokin.envs.base`:
   (a fall) or a diverged simulation (counted in `metrics['diverged']`);
   truncation at the clip's last frame or `max_episode_steps`.
 
+Physics backend (`ImitationConfig.backend`): "mjx" steps MJX (any device);
+"mujoco" hands each policy step of the whole batch to C MuJoCo through a
+host callback (`physics.MujocoBatch`), 10-25x faster than MJX on a CPU; the
+observation, reward and resets stay jitted either way.
+
 Body positions and orientations of the simulated humanoid come from
 `kinematics.forward_kinematics(qpos)`, which is exact for the current qpos
 (mjData's xpos lag one substep behind qpos after `mj_step`).
@@ -60,6 +65,10 @@ class ImitationConfig:
   residual_force_scale: float = 100.0
   residual_force_limit: float = 100.0
   slot_stride: int = SLOT_STRIDE
+  backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs)
+
+
+BACKENDS = ("mjx", "mujoco")
 
 
 def _slots(lib: MotionLibrary, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -125,11 +134,16 @@ class ImitationEnv:
   def __init__(self, library: MotionLibrary,
                config: ImitationConfig = ImitationConfig(),
                scene: Scene | None = None):
+    if config.backend not in BACKENDS:
+      raise ValueError(f"ImitationConfig.backend: {config.backend!r}, "
+                       f"expected one of {BACKENDS}")
     self.cfg = config
     self.library = library
     self.scene = scene or build_scene(config.objects, options=config.physics)
     m = self.scene.model
     self.mx = physics.put_model(m)
+    self._cpu = (physics.MujocoBatch(m, n_substeps=config.physics.n_substeps)
+                 if config.backend == "mujoco" else None)
     self._data0 = physics.make_mjx_data(self.mx)
     ids = self.scene.ids
     self._root_body = int(ids.pelvis)
@@ -264,9 +278,13 @@ class ImitationEnv:
     info = state.info
     clip, frame = info["clip"], info["frame"]
     ctrl, wrench = self._ctrl_and_wrench(action, clip, frame)
-    data = physics.mjx_policy_step(
-        self.mx, state.data, ctrl, wrench, root_body=self._root_body,
-        n_substeps=self.cfg.physics.n_substeps)
+    if self._cpu is not None:
+      data = physics.mujoco_callback_policy_step(
+          self._cpu, state.data, ctrl, wrench, root_body=self._root_body)
+    else:
+      data = physics.mjx_policy_step(
+          self.mx, state.data, ctrl, wrench, root_body=self._root_body,
+          n_substeps=self.cfg.physics.n_substeps)
     frame1 = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
     qpos, qvel = data.qpos[:C.NQ], data.qvel[:C.NV]
     diverged = physics.diverged(data.qpos, data.qvel)

@@ -11,7 +11,9 @@ checkpoints as `run.json`:
 (n, seed, kinds, min_seconds, max_seconds). `env` takes the scalar fields of
 `ImitationConfig`, `objects` and `grouped` (bool, default false: one MJX
 model per object group, `egokin.envs.grouped.GroupedImitationEnv`, instead
-of one model holding every object); `ppo` the fields of `PPOConfig`. Overrides
+of one model holding every object) and `backend` ("mjx", default, or
+"mujoco": the physics on C MuJoCo, for CPU runs); `ppo` the fields of
+`PPOConfig`. Overrides
 `section.key=value` (e.g. `ppo.num_envs=16`, `env.fall_distance=0.4`) are
 type-checked; unknown keys are refused.
 """
@@ -24,7 +26,7 @@ import json
 import os
 
 from egokin.envs.grouped import GroupedImitationEnv
-from egokin.envs.imitation import ImitationConfig, ImitationEnv
+from egokin.envs.imitation import BACKENDS, ImitationConfig, ImitationEnv
 from egokin.io import atomic_write_json
 from egokin.motion import library as library_lib
 from egokin.motion import synthesize_library
@@ -94,6 +96,14 @@ def load_run_config(path: str | None, overrides=()) -> RunConfig:
   if not isinstance(env.get("grouped", False), bool):
     raise TypeError(f"{path or 'run config'}: env.grouped must be true or "
                     f"false, got {env['grouped']!r}")
+  backend = env.get("backend", "mjx")
+  if backend not in BACKENDS:
+    raise ValueError(f"{path or 'run config'}: env.backend is {backend!r}, "
+                     f"expected one of {list(BACKENDS)}")
+  if backend == "mujoco" and env.get("grouped", False):
+    raise ValueError(f"{path or 'run config'}: env.grouped is an MJX "
+                     "setting (fewer constraint rows per model); C MuJoCo "
+                     "(env.backend \"mujoco\") needs no grouping")
   return RunConfig(motions=motions, env=env, ppo=ppo)
 
 
@@ -110,7 +120,8 @@ def make_env_config(env: dict) -> ImitationConfig:
     if name == "objects":
       kwargs[name] = tuple(value)
     else:
-      tp = int if "int" in str(_ENV_SCALARS[name]) else float
+      t = str(_ENV_SCALARS[name])
+      tp = int if "int" in t else str if "str" in t else float
       kwargs[name] = tp(value)
   return ImitationConfig(**kwargs)
 
