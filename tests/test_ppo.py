@@ -310,3 +310,24 @@ def test_make_train_vmapped_over_seeds_success_sampler():
   assert np.all(np.isfinite(metrics["loss/total"]))
   assert np.all(ts.sampler.count.sum(-1) > 0)  # episode outcomes recorded
   assert np.all(metrics["sampler/coverage"] > 0)
+
+
+def test_update_sees_the_rollouts_normaliser():
+  """One epoch of one minibatch: the SGD step's loss is taken at the
+  rollout's parameters and observation statistics, so the ratio is 1 up
+  to rounding (approx_kl ~0, nothing clipped), however much the rollout moves the
+  statistics; they are updated for the next rollout all the same."""
+  env = PointTracking()
+  cfg = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=1,
+                  num_epochs=1, policy_hidden_sizes=(8,),
+                  value_hidden_sizes=(8,))
+  ts = ppo.make_train_state(jax.random.PRNGKey(0), env, cfg)
+  # Statistics far from the rollout's: the old (Brax-like) order, which
+  # normalised the update with the updated statistics, gave a ratio != 1.
+  ts = ts.replace(normaliser=nz.RunningStats(
+      count=jnp.asarray(3.0), mean=ts.normaliser.mean + 2.0,
+      m2=ts.normaliser.m2 * 0.0 + 0.3))
+  new, metrics = ppo.make_train_step(env, cfg)(ts)
+  assert abs(float(metrics["ppo/approx_kl"])) < 1e-6  # float rounding
+  assert float(metrics["ppo/clip_frac"]) == 0.0
+  assert float(new.normaliser.count) == 3.0 + cfg.num_envs * cfg.unroll_length

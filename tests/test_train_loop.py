@@ -60,7 +60,10 @@ def _assert_same_run(ts_a, hist_a, ts_b, hist_b):
 def test_training_improves_return(env, train_step, tmp_path):
   # The step does not depend on total_iterations / eval / checkpoint
   # settings, so the module's compiled step is reused.
-  cfg = PPOConfig(**dict(SMALL, total_iterations=40, checkpoint_every=100,
+  # 60 iterations: the update normalises with the rollout's statistics
+  # (docs/UHC.md), which on this env costs ~15 iterations against
+  # normalising with the updated ones; both reach the clip ends.
+  cfg = PPOConfig(**dict(SMALL, total_iterations=60, checkpoint_every=100,
                          eval_every=20, eval_envs=16, eval_steps=40))
   ts, hist = train(env, cfg, str(tmp_path), progress_fn=lambda i, m: None,
                    train_step=train_step)
@@ -72,8 +75,8 @@ def test_training_improves_return(env, train_step, tmp_path):
   success = history_array(hist, "episode/success_rate")
   assert success[-5:].mean() > success[:3].mean() + 0.2, success
   assert "eval/return" in hist[19][1] and "eval/return" not in hist[18][1]
-  assert int(ts.iteration) == 40
-  assert os.path.isdir(tmp_path / "ckpt_40")
+  assert int(ts.iteration) == 60
+  assert os.path.isdir(tmp_path / "ckpt_60")
 
 
 def test_resume_equals_uninterrupted(env, cfg, train_step, full_run,

@@ -405,12 +405,12 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
                     axis_name: str | None = None) -> Callable:
   """train_step(TrainState) -> (TrainState, metrics): one jitted iteration.
 
-  Rollout with the current normaliser and sampler -> normaliser update with
-  the rollout's observations -> values and GAE (new normaliser) -> num_epochs
-  of minibatch SGD -> sampler update with the pre-update values (mode
-  'value') or episode outcomes (mode 'success') -> a flat dict of () metrics.
-  As in Brax, the behaviour log-probabilities are those of the rollout (old
-  normaliser), so the first epoch's ratio is not exactly 1. `networks`
+  Rollout with the current normaliser and sampler -> values, GAE and
+  num_epochs of minibatch SGD, all with the rollout's normaliser (so the
+  first minibatch's ratio is exactly 1) -> the normaliser updated with the
+  rollout's observations, for the next rollout -> sampler update with the
+  pre-update values (mode 'value') or episode outcomes (mode 'success') ->
+  a flat dict of () metrics. `networks`
   (default: `make_ppo_networks(..., cfg)`) lets sweeps pass networks with a
   traced log-std (`egokin.train.sweep`).
 
@@ -463,17 +463,24 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
     logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
     env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
                               k_roll, logits)
+    # The update sees the observations as the rollout's policy saw them
+    # (its normaliser), so the first minibatch's ratio is exactly 1; the
+    # statistics updated with this rollout serve the next one. (Normalising
+    # with the new statistics instead, as Brax does, moved the mean action
+    # of a fixed sigma = 0.1 policy by several sigma over 75 dimensions:
+    # 95% of the samples clipped from the first iteration, docs/UHC.md.)
+    behaviour = ts.normaliser
     normaliser = (update_norm(ts.normaliser, traj.obs)
                   if cfg.normalize_observations else ts.normaliser)
-    values = networks.value(ts.params, norm(normaliser, traj.obs))
-    bootstrap = networks.value(ts.params, norm(normaliser, env_state.obs))
+    values = networks.value(ts.params, norm(behaviour, traj.obs))
+    bootstrap = networks.value(ts.params, norm(behaviour, env_state.obs))
     vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
                           traj.truncation, cfg.gamma, cfg.lam)
     batch = PPOBatch(obs=traj.obs, action=traj.action,
                      old_log_prob=traj.log_prob, old_value=values, target=vs,
                      advantage=adv, mask=1.0 - traj.truncation)
     params, opt_state, metrics = update(
-        ts.params, ts.opt_state, jax.tree.map(_flatten, batch), normaliser,
+        ts.params, ts.opt_state, jax.tree.map(_flatten, batch), behaviour,
         k_update)
 
     sampler = ts.sampler
