@@ -13,8 +13,9 @@ Pieces, each a small module-level factory:
   make_policy_apply -> (policy_params, obs, key) -> (action, log_prob)
   make_rollout      -> lax.scan over time of vmapped env.step
   make_update       -> num_epochs x num_minibatches nested lax.scan of SGD
-  make_train_step   -> ONE jitted iteration: rollout -> normaliser update ->
-                       GAE -> epochs -> sampler update -> metrics
+  make_train_step   -> ONE jitted iteration: rollout -> GAE -> epochs (both
+                       with the rollout's normaliser) -> normaliser and
+                       sampler updates -> metrics
   make_train        -> a whole run as one function of a key (vmappable)
 `make_train_state(key, env, cfg)` is a pure function of the key, so
 `jax.vmap(train_step)(jax.vmap(make_train_state...)(keys))` trains seeds at
