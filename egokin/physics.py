@@ -199,15 +199,13 @@ def mujoco_callback_policy_step(batch: MujocoBatch, d: mjx.Data,
             jax.ShapeDtypeStruct(d.qvel.shape, jnp.float32))
 
   def host(time, qpos, qvel, ctrl, xfrc, mpos, mquat):
-    single = qpos.ndim == 1
-    if single:
-      time, qpos, qvel, ctrl, xfrc, mpos, mquat = (
-          np.asarray(x)[None] for x in (time, qpos, qvel, ctrl, xfrc, mpos,
-                                        mquat))
-    args = [np.asarray(x, np.float64) for x in (time, qpos, qvel, ctrl, xfrc,
-                                                mpos, mquat)]
-    q, v = batch.step(*args)
-    return (q[0], v[0]) if single else (q, v)
+    # Any leading batch dims (none, envs, seeds x envs, ...) -> one.
+    lead = np.shape(qpos)[:-1]
+    n = int(np.prod(lead))
+    rows = [np.asarray(x, np.float64).reshape(n, -1)
+            for x in (time, qpos, qvel, ctrl, xfrc, mpos, mquat)]
+    q, v = batch.step(rows[0][:, 0], *rows[1:])
+    return q.reshape(lead + q.shape[1:]), v.reshape(lead + v.shape[1:])
 
   qpos, qvel = jax.pure_callback(
       host, shapes, d.time, d.qpos, d.qvel, ctrl, xfrc, d.mocap_pos,

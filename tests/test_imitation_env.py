@@ -150,8 +150,8 @@ def test_objects_are_placed_from_the_clip(library):
 
 def test_mujoco_backend_is_c_mujoco(library):
   """backend="mujoco": the env's policy step is C MuJoCo's. From reset
-  states (a sit clip's chair placed by mocap), the batched and the single
-  step give the qpos of `physics.mujoco_policy_step` on an MjData holding
+  states (a sit clip's chair placed by mocap), the batched, nested-batched
+  and single step give the qpos of `physics.mujoco_policy_step` on an MjData holding
   the same state and controls (zero warm start), to float32 rounding."""
   import mujoco
 
@@ -166,6 +166,10 @@ def test_mujoco_backend_is_c_mujoco(library):
   s1 = jax.jit(jax.vmap(env.step))(s, a)
   single = jax.jit(env.step)(jax.tree.map(lambda x: x[0], s), a[0])
   np.testing.assert_array_equal(single.data.qpos, s1.data.qpos[0])
+  # Nested vmaps (seeds x envs, as a vmapped sweep steps them): one call.
+  nested = jax.jit(jax.vmap(jax.vmap(env.step)))(
+      jax.tree.map(lambda x: x[None], s), a[None])
+  np.testing.assert_array_equal(nested.data.qpos[0], s1.data.qpos)
   assert not np.any(np.asarray(s1.done))
   for i in range(2):
     d = mujoco.MjData(m)
