@@ -331,3 +331,25 @@ def test_update_sees_the_rollouts_normaliser():
   assert abs(float(metrics["ppo/approx_kl"])) < 1e-6  # float rounding
   assert float(metrics["ppo/clip_frac"]) == 0.0
   assert float(new.normaliser.count) == 3.0 + cfg.num_envs * cfg.unroll_length
+
+
+def test_target_kl_skips_the_remaining_sgd_steps():
+  """ppo/kl is 0 before the first step (the rollout's own policy) and > 0
+  after it; with a tiny target_kl only that first of the 2 x 2 steps is
+  taken, with target_kl 0 (off) or a loose one all of them."""
+  env = PointTracking()
+  base = dict(num_envs=8, unroll_length=8, num_minibatches=2, num_epochs=2,
+              policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
+  ts = ppo.make_train_state(jax.random.PRNGKey(0), env, PPOConfig(**base))
+  taken = {}
+  for target in (0.0, 1e-12, 1e6):
+    cfg = PPOConfig(**base, target_kl=target)
+    new, m = ppo.make_train_step(env, cfg)(ts)
+    taken[target] = float(m["ppo/sgd_steps"])
+    assert float(m["ppo/kl"]) > 0.0
+    moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
+                         new.params, ts.params)
+    assert max(jax.tree.leaves(moved)) > 0.0
+  assert taken == {0.0: 1.0, 1e-12: 0.25, 1e6: 1.0}
+  with pytest.raises(ValueError, match="target_kl"):
+    PPOConfig(**base, target_kl=-1.0)

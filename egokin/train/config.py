@@ -32,6 +32,7 @@ class PPOConfig:
   gamma: float = 0.95
   lam: float = 0.95
   clip_eps: float = 0.2
+  target_kl: float = 0.0  # > 0: skip an iteration's SGD steps past this KL
   value_clip_eps: float = 0.0  # > 0: PPO2-style clipped value loss
   value_loss_coef: float = 1.0
   normalize_advantages: bool = True
@@ -84,6 +85,8 @@ class PPOConfig:
       raise ValueError("PPOConfig.sampler_temperature must be > 0")
     if self.eval_every < 0:
       raise ValueError("PPOConfig.eval_every must be >= 0")
+    if self.target_kl < 0:
+      raise ValueError("PPOConfig.target_kl must be >= 0 (0: off)")
 
   @property
   def batch_size(self) -> int:

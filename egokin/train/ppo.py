@@ -281,54 +281,82 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
   -> (params, opt_state, metrics averaged over all SGD steps).
 
   num_epochs passes; each shuffles the N samples with its own key and takes
-  num_minibatches SGD steps (nested lax.scan). With `axis_name` (data
+  num_minibatches SGD steps (nested lax.scan). Each step logs `ppo/kl`, the
+  policy's exact KL from the rollout's on its minibatch (one fixed sigma);
+  with `cfg.target_kl` > 0 the steps after the first one over it are
+  skipped (`ppo/sgd_steps`: the fraction taken). With `axis_name` (data
   parallel, `egokin.train.parallel`), advantages are standardised over
   every device's minibatch, each SGD step's gradients and loss metrics are
   `pmean`ed over that axis before the optimiser update, and the local
   (pre-mean) gradient norms are logged as `grad_norm_local/<net>`.
   """
   num_mb = cfg.num_minibatches
+  target_kl = float(cfg.target_kl)
 
-  def loss_fn(params, mb: PPOBatch, normaliser):
-    obs = (normalize(normaliser, mb.obs, cfg.obs_clip)
-           if cfg.normalize_observations else mb.obs)
-    log_prob = networks.log_prob(networks.policy_mean(params, obs), mb.action)
+  def norm_obs(normaliser, obs):
+    return (normalize(normaliser, obs, cfg.obs_clip)
+            if cfg.normalize_observations else obs)
+
+  def loss_fn(params, mb: PPOBatch, old_mean, normaliser):
+    obs = norm_obs(normaliser, mb.obs)
+    mean = networks.policy_mean(params, obs)
+    log_prob = networks.log_prob(mean, mb.action)
     values = networks.value(params, obs)
-    return compute_ppo_loss(
+    loss, metrics = compute_ppo_loss(
         log_prob, mb.old_log_prob, values, mb.old_value, mb.target,
         mb.advantage, mb.mask, clip_eps=cfg.clip_eps,
         value_clip_eps=cfg.value_clip_eps,
         value_loss_coef=cfg.value_loss_coef,
         normalize_adv=cfg.normalize_advantages, axis_name=axis_name)
+    # KL(rollout policy || current) per sample: exact for Gaussians of one
+    # fixed sigma, sum_d (mu - mu_old)^2 / (2 sigma^2).
+    kl = jnp.sum(jnp.square(jax.lax.stop_gradient(mean) - old_mean), -1) \
+        * 0.5 * jnp.exp(-2.0 * networks.log_std)
+    return loss, dict(metrics, **{"ppo/kl": _masked_mean(kl, mb.mask)})
 
   grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
   def update(params, opt_state, batch: PPOBatch, normaliser, key):
-    def sgd_step(carry, mb):
-      params, opt_state = carry
-      (_, metrics), grads = grad_fn(params, mb, normaliser)
+    # The rollout policy's means, for the KL of every SGD step (params are
+    # still the rollout's here).
+    old_means = networks.policy_mean(params, norm_obs(normaliser, batch.obs))
+
+    def sgd_step(carry, xs):
+      params, opt_state, stopped = carry
+      mb, old_mean = xs
+      (_, metrics), grads = grad_fn(params, mb, old_mean, normaliser)
       local_norms = {}
       if axis_name is not None:
         local_norms = {f"grad_norm_local/{k}": optax.global_norm(g)
                        for k, g in grads.items()}
         grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
-      updates, opt_state = optimizer.update(grads, opt_state, params)
-      params = optax.apply_updates(params, updates)
+      # target_kl > 0: once the policy has moved that far from the rollout's
+      # (this minibatch's KL, before the step), the iteration's remaining
+      # steps are skipped (params and optimiser state kept).
+      if target_kl > 0.0:
+        stopped = stopped | (metrics["ppo/kl"] > target_kl)
+      updates, new_opt = optimizer.update(grads, opt_state, params)
+      new_params = optax.apply_updates(params, updates)
+      keep = lambda old, new: jnp.where(stopped, old, new)  # noqa: E731
+      params = jax.tree.map(keep, params, new_params)
+      opt_state = jax.tree.map(keep, opt_state, new_opt)
       metrics = dict(metrics,
                      **{f"grad_norm/{k}": optax.global_norm(g)
-                        for k, g in grads.items()}, **local_norms)
-      return (params, opt_state), metrics
+                        for k, g in grads.items()}, **local_norms,
+                     **{"ppo/sgd_steps": 1.0 - stopped.astype(jnp.float32)})
+      return (params, opt_state, stopped), metrics
 
     def epoch(carry, k):
       n = batch.mask.shape[0]
       perm = jax.random.permutation(k, n)
       shuffled = jax.tree.map(
           lambda x: x[perm].reshape((num_mb, n // num_mb) + x.shape[1:]),
-          batch)
+          (batch, old_means))
       return jax.lax.scan(sgd_step, carry, shuffled)
 
-    (params, opt_state), metrics = jax.lax.scan(
-        epoch, (params, opt_state), jax.random.split(key, cfg.num_epochs))
+    (params, opt_state, _), metrics = jax.lax.scan(
+        epoch, (params, opt_state, jnp.zeros((), bool)),
+        jax.random.split(key, cfg.num_epochs))
     return params, opt_state, jax.tree.map(jnp.mean, metrics)
 
   return update
