@@ -70,6 +70,15 @@ def heading_wrench_to_world_np(root_quat: np.ndarray,
   return np.concatenate([r @ wrench[:3], r @ wrench[3:]])
 
 
+def root_xfrc(d: mjx.Data, root_wrench: jnp.ndarray,
+              root_body: int) -> jnp.ndarray:
+  """xfrc_applied (nbody, 6) of a policy step: the heading-frame root wrench
+  in world coordinates on `root_body`, zero elsewhere (held for the step's
+  substeps)."""
+  world = heading_wrench_to_world(d.qpos[3:7], root_wrench)
+  return jnp.zeros_like(d.xfrc_applied).at[root_body].set(world)
+
+
 def mjx_policy_step(mx: mjx.Model, d: mjx.Data, ctrl: jnp.ndarray,
                     root_wrench: jnp.ndarray, root_body: int = 1,
                     n_substeps: int = 15) -> mjx.Data:
@@ -83,9 +92,8 @@ def mjx_policy_step(mx: mjx.Model, d: mjx.Data, ctrl: jnp.ndarray,
     root_body: body id the wrench acts on (the pelvis).
     n_substeps: physics steps per policy step (static).
   """
-  world = heading_wrench_to_world(d.qpos[3:7], root_wrench)
-  xfrc = jnp.zeros_like(d.xfrc_applied).at[root_body].set(world)
-  d = d.replace(ctrl=ctrl, xfrc_applied=xfrc)
+  d = d.replace(ctrl=ctrl,
+                xfrc_applied=root_xfrc(d, root_wrench, root_body))
 
   def body(d, _):
     return mjx.step(mx, d), None
@@ -136,7 +144,7 @@ class MujocoBatch:
   float64. Each policy step starts the constraint solver cold
   (`qacc_warmstart` zero, as `mujoco.rollout` returns no final warm start);
   with that the result equals `mujoco_policy_step` from a zero warm start
-  (tests/test_physics_parity.py).
+  (tests/test_imitation_env.py::test_mujoco_backend_is_c_mujoco).
   """
 
   def __init__(self, m: mujoco.MjModel, nthread: int | None = None,
@@ -193,8 +201,7 @@ def mujoco_callback_policy_step(batch: MujocoBatch, d: mjx.Data,
   receives the whole batch at once. Only qpos, qvel, ctrl, xfrc_applied,
   time and a zeroed qacc_warmstart of `d` change.
   """
-  world = heading_wrench_to_world(d.qpos[3:7], root_wrench)
-  xfrc = jnp.zeros_like(d.xfrc_applied).at[root_body].set(world)
+  xfrc = root_xfrc(d, root_wrench, root_body)
   shapes = (jax.ShapeDtypeStruct(d.qpos.shape, jnp.float32),
             jax.ShapeDtypeStruct(d.qvel.shape, jnp.float32))
 

@@ -199,13 +199,20 @@ class Transition:
   metrics: dict  # name -> (T, B), env metrics of the step t -> t+1
 
 
+def normalize_obs(cfg: PPOConfig, stats: RunningStats,
+                  obs: jnp.ndarray) -> jnp.ndarray:
+  """obs standardised by `stats` (clipped to +-obs_clip), or unchanged when
+  the config does not normalise observations."""
+  return (normalize(stats, obs, cfg.obs_clip) if cfg.normalize_observations
+          else obs)
+
+
 def make_policy_apply(networks: PPONetworks, cfg: PPOConfig,
                       deterministic: bool = False) -> Callable:
   """(policy_params=(params, normaliser), obs (B, O), key) -> (action, logp)."""
   def policy_apply(policy_params, obs, key):
     params, normaliser = policy_params
-    if cfg.normalize_observations:
-      obs = normalize(normaliser, obs, cfg.obs_clip)
+    obs = normalize_obs(cfg, normaliser, obs)
     mean = networks.policy_mean(params, obs)
     action = mean if deterministic else networks.sample(key, mean)
     return action, networks.log_prob(mean, action)
@@ -293,12 +300,8 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
   num_mb = cfg.num_minibatches
   target_kl = float(cfg.target_kl)
 
-  def norm_obs(normaliser, obs):
-    return (normalize(normaliser, obs, cfg.obs_clip)
-            if cfg.normalize_observations else obs)
-
   def loss_fn(params, mb: PPOBatch, old_mean, normaliser):
-    obs = norm_obs(normaliser, mb.obs)
+    obs = normalize_obs(cfg, normaliser, mb.obs)
     mean = networks.policy_mean(params, obs)
     log_prob = networks.log_prob(mean, mb.action)
     values = networks.value(params, obs)
@@ -319,7 +322,8 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
   def update(params, opt_state, batch: PPOBatch, normaliser, key):
     # The rollout policy's means, for the KL of every SGD step (params are
     # still the rollout's here).
-    old_means = networks.policy_mean(params, norm_obs(normaliser, batch.obs))
+    old_means = networks.policy_mean(
+        params, normalize_obs(cfg, normaliser, batch.obs))
 
     def sgd_step(carry, xs):
       params, opt_state, stopped = carry
@@ -333,13 +337,14 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
       # target_kl > 0: once the policy has moved that far from the rollout's
       # (this minibatch's KL, before the step), the iteration's remaining
       # steps are skipped (params and optimiser state kept).
-      if target_kl > 0.0:
-        stopped = stopped | (metrics["ppo/kl"] > target_kl)
       updates, new_opt = optimizer.update(grads, opt_state, params)
       new_params = optax.apply_updates(params, updates)
-      keep = lambda old, new: jnp.where(stopped, old, new)  # noqa: E731
-      params = jax.tree.map(keep, params, new_params)
-      opt_state = jax.tree.map(keep, opt_state, new_opt)
+      if target_kl > 0.0:
+        stopped = stopped | (metrics["ppo/kl"] > target_kl)
+        keep = lambda old, new: jnp.where(stopped, old, new)  # noqa: E731
+        new_params = jax.tree.map(keep, params, new_params)
+        new_opt = jax.tree.map(keep, opt_state, new_opt)
+      params, opt_state = new_params, new_opt
       metrics = dict(metrics,
                      **{f"grad_norm/{k}": optax.global_norm(g)
                         for k, g in grads.items()}, **local_norms,
@@ -460,10 +465,6 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
   use_sampler = _uses_sampler(env, cfg)
   tau, mix = cfg.sampler_temperature, cfg.sampler_uniform_mix
 
-  def norm(stats, obs):
-    return normalize(stats, obs, cfg.obs_clip) if cfg.normalize_observations \
-        else obs
-
   # Statistics over every device's envs (this device's without axis_name).
   def mean(x):
     m = jnp.mean(x)
@@ -497,12 +498,14 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
     # statistics updated with this rollout serve the next one. (Normalising
     # with the new statistics instead, as Brax does, moved the mean action
     # of a fixed sigma = 0.1 policy by several sigma over 75 dimensions:
-    # 95% of the samples clipped from the first iteration, docs/UHC.md.)
+    # 94% of the samples clipped from the first iteration, docs/UHC.md.)
     behaviour = ts.normaliser
     normaliser = (update_norm(ts.normaliser, traj.obs)
                   if cfg.normalize_observations else ts.normaliser)
-    values = networks.value(ts.params, norm(behaviour, traj.obs))
-    bootstrap = networks.value(ts.params, norm(behaviour, env_state.obs))
+    values = networks.value(ts.params,
+                            normalize_obs(cfg, behaviour, traj.obs))
+    bootstrap = networks.value(ts.params,
+                               normalize_obs(cfg, behaviour, env_state.obs))
     vs, adv = compute_gae(traj.reward, values, bootstrap, traj.done,
                           traj.truncation, cfg.gamma, cfg.lam)
     batch = PPOBatch(obs=traj.obs, action=traj.action,
