@@ -134,8 +134,9 @@ class MujocoBatch:
   """Policy steps of a batch of envs on C MuJoCo, for jitted code.
 
   The CPU backend of the envs (`ImitationConfig.backend = "mujoco"`): on a
-  CPU, C MuJoCo steps this humanoid 10-25x faster than MJX does
-  (docs/BENCHMARKS.md), so the envs keep their jitted, vmapped form and hand
+  CPU, C MuJoCo steps this humanoid ~12x faster than MJX does (911 against
+  73 policy steps/s on 2 cores, `egokin bench physics`, docs/BENCHMARKS.md),
+  so the envs keep their jitted, vmapped form and hand
   only the physics to C MuJoCo through `jax.pure_callback`
   (`mujoco_callback_policy_step`). The envs of a call are stepped on a
   `mujoco.rollout` thread pool (the GIL released), `nthread` threads.

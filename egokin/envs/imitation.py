@@ -21,7 +21,7 @@ State`; vmap at the edge), following `egokin.envs.base`:
 
 Physics backend (`ImitationConfig.backend`): "mjx" steps MJX (any device);
 "mujoco" hands each policy step of the whole batch to C MuJoCo through a
-host callback (`physics.MujocoBatch`), 10-25x faster than MJX on a CPU; the
+host callback (`physics.MujocoBatch`), ~12x faster than MJX on a CPU; the
 observation, reward and resets stay jitted either way.
 
 Body positions and orientations of the simulated humanoid come from
