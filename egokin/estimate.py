@@ -19,6 +19,13 @@ Two backends with the same jitted policy functions:
 Both return the simulated poses q_{0:T}, the kinematic targets and the
 object trajectories; `estimate_video` runs the whole chain from a video file
 (flow -> features -> inputs -> estimation).
+
+Falls. The loop has no reset (the paper's inference), so a humanoid that
+loses balance lies on the floor for the rest of the take. Both backends say
+so without the ground truth: `fell` is True and `fall_frame` the first frame
+where the simulated head is below `FALL_HEAD_HEIGHT` (0.5 m; a seated
+wearer's head is about 1 m up, a fallen one's under 0.4 m). The evaluation
+counts a fall as a failed interaction (S_inter, FACTS "Metrics").
 """
 
 from __future__ import annotations
@@ -47,6 +54,14 @@ ASSETS = os.path.join(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__))), "assets")
 DEFAULT_KINPOLY = os.path.join(ASSETS, "kinpoly", "dyna")
 FALLBACK_KINPOLY = os.path.join(ASSETS, "kinpoly", "sl")
+FALL_HEAD_HEIGHT = 0.5  # m: a simulated head lower than this has fallen
+
+
+def first_fall(head_height: np.ndarray,
+               threshold: float = FALL_HEAD_HEIGHT) -> int | None:
+  """The first frame whose head height (T,) is below `threshold`, or None."""
+  low = np.flatnonzero(np.asarray(head_height) < threshold)
+  return int(low[0]) if low.size else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +229,8 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   Returns:
     {"qpos": (T, 76) simulated, "target": (T, 76) kinematic targets (row 0
     = qpos0), "obj_pose": (T, 7) the main object's simulated pose (zeros
-    without one), "object": name or ""}.
+    without one), "object": name or "", "head_height": (T,) the simulated
+    head's height, "fell": bool, "fall_frame": int or None (module doc)}.
   """
   inputs = {k: np.asarray(v) for k, v in inputs.items()}
   n = int(np.asarray(inputs["cam_pose"]).shape[0])
@@ -261,8 +277,11 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
                                f"frame {t + 1}")
     qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], tgt
     obj[t + 1] = _object_pose(m, d, scene, name)
+  head_z = head_heights(qpos)
+  fall = first_fall(head_z)
   return {"qpos": qpos, "target": target, "obj_pose": obj,
-          "object": name or ""}
+          "object": name or "", "head_height": head_z,
+          "fell": fall is not None, "fall_frame": fall}
 
 
 def _object_pose(m, d, scene, name) -> np.ndarray:
@@ -278,8 +297,9 @@ def _object_pose(m, d, scene, name) -> np.ndarray:
 def make_batch_estimator(env, models: Models, num_steps: int):
   """Jitted MJX estimator over takes of a `DynaEnv` (the same policy
   functions as `estimate_take`; the env's UHC, `DynaEnv.simulate`):
-  (clips (B,), qpos0 (B, 76)) -> simulated qpos (B, num_steps + 1, 76) and
-  kinematic targets."""
+  (params, clips (B,), qpos0 (B, 76)) -> simulated qpos (B, num_steps + 1,
+  76) and kinematic targets (B, num_steps, 76). A take's fall: `first_fall`
+  of `head_heights(qpos)` (the same test as `estimate_take`)."""
   policy = models.policy
   step_v = jax.vmap(policy.step, (None, 0, 0))
 
@@ -303,6 +323,14 @@ def make_batch_estimator(env, models: Models, num_steps: int):
     return jnp.swapaxes(qpos, 0, 1), jnp.swapaxes(tgts, 0, 1)
 
   return jax.jit(run)
+
+
+def head_heights(qpos: np.ndarray) -> np.ndarray:
+  """The head body's height (..., T) of poses (..., T, 76), by the forward
+  kinematics of `egokin.kinematics` (MuJoCo's `xpos`, tested against it)."""
+  from egokin import kinematics  # pylint: disable=import-outside-toplevel
+  pos, _ = kinematics.forward_kinematics(jnp.asarray(qpos, jnp.float32))
+  return np.asarray(pos[..., C.HEAD_ID, 2], np.float64)
 
 
 def video_inputs(video: str, camera: str | None = None,

@@ -9,6 +9,7 @@ from collections import namedtuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from scipy import stats
@@ -216,3 +217,12 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   assert err < 5e-3, err
   pos, _ = kinematics.forward_kinematics(jnp.asarray(cpu["qpos"], jnp.float32))
   assert np.all(np.isfinite(np.asarray(pos)))
+  # The fall test's head height is MuJoCo's head body height (8 frames from
+  # the clip's standing pose: no fall).
+  d = mujoco.MjData(env.scene.model)
+  d.qpos[:76] = cpu["qpos"][-1]
+  mujoco.mj_kinematics(env.scene.model, d)
+  head = int(env.scene.ids.body[C.HEAD_ID])
+  assert abs(cpu["head_height"][-1] - d.xpos[head, 2]) < 1e-4
+  assert cpu["fell"] is (cpu["fall_frame"] is not None)
+  assert not cpu["fell"] and cpu["head_height"].min() > 1.0

@@ -57,3 +57,32 @@ def test_missing_runs_are_skipped_with_the_reason(tmp_path):
   for name in ("kinpoly-sl", "kinpoly-dyna", "sl+uhc", "dyna-no-camera"):
     with pytest.raises(methods.MethodUnavailable, match="--checkpoint"):
       methods.make_method(name, str(tmp_path / "none"))
+
+
+def test_fall_is_the_first_frame_with_the_head_below_half_a_metre(
+    humanoid_scene):
+  import mujoco
+  from scipy.spatial.transform import Rotation
+  from egokin import estimate
+  from egokin.model import smpl_constants as C
+  assert estimate.first_fall(np.array([1.6, 1.2, 0.55, 0.49, 1.0])) == 3
+  assert estimate.first_fall(np.array([1.6, 0.5, 0.5])) is None  # not below
+  assert estimate.first_fall(np.array([0.2]), threshold=0.1) is None
+  # A standing pose and the same pose lying on its back, 0.15 m up: the head
+  # heights are MuJoCo's, and only the second pose has fallen.
+  stand = np.zeros(76)
+  stand[2], stand[3] = 0.95, 1.0
+  lie = stand.copy()
+  lie[2] = 0.15
+  xyzw = Rotation.from_euler("y", -90, degrees=True).as_quat()
+  lie[3:7] = np.roll(xyzw, 1)
+  heights = estimate.head_heights(np.stack([stand, lie]))
+  m = humanoid_scene.model
+  d = mujoco.MjData(m)
+  head = int(humanoid_scene.ids.body[C.HEAD_ID])
+  for q, h in zip((stand, lie), heights):
+    d.qpos[:76] = q
+    mujoco.mj_kinematics(m, d)
+    assert abs(h - d.xpos[head, 2]) < 1e-5
+  assert heights[0] > 1.2 and heights[1] < 0.4
+  assert estimate.first_fall(heights) == 1

@@ -136,7 +136,7 @@ def _dyna(name: str, table: str, description: str):
       x = take_inputs(inputs)
       out = estimate.estimate_take(models, x)
       obj = out["obj_pose"] if out["object"] else None
-      return {"qpos": out["qpos"], "obj_pose": obj, "fell": None,
+      return {"qpos": out["qpos"], "obj_pose": obj, "fell": out["fell"],
               "resets": 0}
 
     return methods.Method(name, predict,
