@@ -19,7 +19,8 @@ Outputs (`write_demo_outputs`):
                         ground_truth.npz` reads it
     metrics.json        the metrics against the ground truth (if given)
     side_by_side.mp4    input | estimate | ground truth (`report.videos`),
-                        side_by_side.png its frames
+                        side_by_side.webm the same for browsers (where
+                        OpenCV writes WebM), side_by_side.png its frames
     index.html          a short page with the video, the metrics and links
 """
 
@@ -197,7 +198,8 @@ def write_demo_outputs(out_dir: str, take: Mapping[str, Any],
     backend: video backend, see `report.videos.side_by_side_video`.
 
   Returns:
-    {"estimate", "metrics", "video", "frames", "page"}: the paths written.
+    {"estimate", "metrics", "video", "frames", "page"} and "web_video"
+    (the WebM twin, where written): the paths written.
   """
   from egokin.report import page as page_lib
   from egokin.report import videos
@@ -231,8 +233,15 @@ def write_demo_outputs(out_dir: str, take: Mapping[str, Any],
   page = page_lib.Page(f"egokin demo: {take.get('name', 'take')}")
   page.paragraph(f"{len(qpos)} frames at 30 fps; object: {obj or 'none'}; "
                  f"video rendered with {rec.backend}.")
+  if estimate.get("fell"):
+    page.paragraph(f"The simulated humanoid fell at frame "
+                   f"{estimate.get('fall_frame')} (its head near the floor) "
+                   "and lies there from then on: the controller or the "
+                   "kinematic policy is not good enough for this clip.")
   page.video(paths["video"], "input | estimate | ground truth",
-             poster=rec.sheet)
+             poster=rec.sheet, web=rec.web)
+  if rec.web:
+    paths["web_video"] = rec.web
   if metrics:
     page.html(_metric_rows(metrics))
   page.link(paths["estimate"], "estimate.npz (qpos, root, jpos, head)")

@@ -66,6 +66,16 @@ def _current_umask() -> int:
   return mask
 
 
+def new_file_mode(path: str | os.PathLike) -> int:
+  """The permission bits an atomic write gives `path`: its current ones if
+  it exists, else what `open` would (0o666 less the umask), never the 0o600
+  of the temporary file it is written as."""
+  try:
+    return os.stat(path).st_mode & 0o7777
+  except FileNotFoundError:
+    return 0o666 & ~_current_umask()
+
+
 def _fsync_dir(directory: str) -> None:
   """Flushes a directory entry to disk (best effort)."""
   try:
@@ -104,10 +114,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb",
         f"atomic_open: mode must be 'w', 'wt' or 'wb', got {mode!r}")
   path = os.fspath(path)
   directory = os.path.dirname(os.path.abspath(path))
-  try:
-    perms = os.stat(path).st_mode & 0o7777
-  except FileNotFoundError:
-    perms = 0o666 & ~_current_umask()
+  perms = new_file_mode(path)
   fd, tmp_path = tempfile.mkstemp(
       dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
   try:

@@ -97,7 +97,8 @@ def test_demo_command_with_an_estimator(tmp_path, capsys, monkeypatch):
     t = demo.demo_take()
     q = np.array(t["qpos"])
     q[:, 2] -= 0.02  # sunk 2 cm
-    return {"qpos": q[:6], "obj_pose": t["obj_pose"][:6]}
+    return {"qpos": q[:6], "obj_pose": t["obj_pose"][:6], "fell": True,
+            "fall_frame": 4}
 
   fake = types.ModuleType("egokin.estimate")
   fake.estimate_video = estimate_video
@@ -114,6 +115,9 @@ def test_demo_command_with_an_estimator(tmp_path, capsys, monkeypatch):
   scores = json.loads((out / "metrics.json").read_text())
   assert scores["root_error"] == pytest.approx(0.02, abs=1e-5)
   assert scores["penetration"] > 50  # 8-16 sole contacts 15 mm too deep
+  # The estimator's fall reaches the metrics (a failed sit) and the page.
+  assert scores["fell"] is True and scores["success"] is False
+  assert "fell at frame 4" in (out / "index.html").read_text()
   assert video_lib.video_info(str(out / "side_by_side.mp4")).src_frames == 6
   assert "page: " in capsys.readouterr().out
 

@@ -80,6 +80,15 @@ def test_new_file_gets_umask_permissions_not_0600(tmp_path):
   mask = os.umask(0o022)
   os.umask(mask)
   assert stat.S_IMODE(os.stat(path).st_mode) == 0o666 & ~mask
+  # Writers that must go through a named temporary file of their own (the
+  # mp4 writer, scene export) give the same bits.
+  from egokin.model.scene import export
+  from egokin.observe import video
+  with video.video_writer(tmp_path / "v.mp4", 30.0, (16, 16)) as write:
+    write(np.zeros((16, 16, 3), np.uint8))
+  export(str(tmp_path / "scene.xml"))
+  for name in ("v.mp4", "scene.xml"):
+    assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == 0o666 & ~mask
 
 
 def test_atomic_write_text_and_json(tmp_path):

@@ -156,9 +156,15 @@ def test_page_links_are_relative(tmp_path):
   p.image(str(tmp_path / "plots" / "a.png"), "cap")
   p.video(str(tmp_path / "videos" / "v.mp4"), "vid",
           poster=str(tmp_path / "videos" / "v.png"))
+  p.video(str(tmp_path / "videos" / "w.mp4"), "web",
+          web=str(tmp_path / "videos" / "w.webm"))
   text = open(p.write(str(tmp_path / "index.html"))).read()
   assert '<img src="plots/a.png"' in text
   assert 'src="videos/v.mp4"' in text and 'poster="videos/v.png"' in text
+  # The WebM twin is offered first; the mp4v note only without one.
+  assert ('<source src="videos/w.webm" type="video/webm"><source '
+          'src="videos/w.mp4" type="video/mp4">') in text
+  assert text.count("mp4v: if your browser") == 1
   assert "<title>t &amp; u</title>" in text and str(tmp_path) not in text
 
 
@@ -192,6 +198,14 @@ def test_side_by_side_video(backend, tmp_path):
                 - frames[:, :, 64:].astype(int)).mean() > 1.0
   sheet = cv2.imread(rec.sheet)
   assert sheet.shape == (4 * 32, 96, 3)
+  # The browsers' WebM twin holds the same frames (lossy codecs: close).
+  if video_lib.can_write(".webm"):
+    assert rec.web == str(tmp_path / "v.webm")
+    web = video_lib.read_video(rec.web)
+    assert web.shape == frames.shape
+    assert np.abs(web.astype(int) - frames.astype(int)).mean() < 12
+  else:
+    assert rec.web is None
 
 
 def test_skeleton_video_uses_the_input_video(tmp_path):

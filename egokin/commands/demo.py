@@ -94,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
       take["obj_class"] = objs.OBJECTS[obj].class_id
   paths = demo.write_demo_outputs(args.out, take, estimate, scores, video,
                                   size=args.size, backend=args.video_backend)
-  for key in ("page", "video", "estimate", "metrics"):
-    print(f"{key}: {paths[key]}")
+  for key in ("page", "video", "web_video", "estimate", "metrics"):
+    if key in paths:
+      print(f"{key}: {paths[key]}")
   return 0
 
 

@@ -13,7 +13,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -123,24 +122,6 @@ def load_sequence(path: Path) -> dict[str, np.ndarray]:
   return out
 
 
-def write_json_atomic(path: Path, payload: dict) -> None:
-  """Writes `payload` as JSON to `path` via a temp file in the same folder + os.replace."""
-  path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-  try:
-    with os.fdopen(fd, "w") as f:
-      json.dump(payload, f, indent=2, sort_keys=True)
-      f.write("\n")
-      f.flush()
-      os.fsync(f.fileno())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.unlink(tmp)
-    raise
-
-
 def format_table(results: dict[str, float]) -> str:
   """The metrics as an aligned two-column text table."""
   order = [k for k in _UNITS if k in results] + sorted(set(results) - set(_UNITS))
@@ -168,5 +149,7 @@ def run(args: argparse.Namespace) -> int:
   results = metrics.compute_all(pred, gt)
   print(format_table(results))
   if args.json is not None:
-    write_json_atomic(args.json, results)
+    from egokin.io import atomic_write_json  # pylint: disable=import-outside-toplevel
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    atomic_write_json(args.json, results, sort_keys=True)
   return 0

@@ -203,17 +203,9 @@ def export(path: str, objects: Sequence[str] = (),
            poses: Mapping[str, Sequence[float]] | None = None,
            options: PhysicsOptions = PhysicsOptions()) -> Scene:
   """Writes a scene's MJCF (atomically) and returns the compiled scene."""
-  import os
-  import tempfile
+  import os  # pylint: disable=import-outside-toplevel
+  from egokin.io import atomic_write_text  # pylint: disable=import-outside-toplevel
   scene = build_scene(objects, poses, options)
-  d = os.path.dirname(os.path.abspath(path))
-  os.makedirs(d, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=d, suffix=".xml.tmp")
-  try:
-    with os.fdopen(fd, "w") as f:
-      f.write(scene.xml)
-    os.replace(tmp, path)
-  except BaseException:
-    os.unlink(tmp)
-    raise
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  atomic_write_text(path, scene.xml)
   return scene

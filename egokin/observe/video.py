@@ -7,21 +7,28 @@ i / src_fps is nearest (ties to the earlier), so a 60 fps video gives every
 second frame, a 15 fps one every frame twice, and n source frames give
 floor(n * fps / src_fps) output frames. Frames are RGB uint8.
 
-`video_writer(path, fps, size)` is a context manager for writing an mp4
-(OpenCV 'mp4v') atomically: frames go to a temporary file next to `path`,
-which replaces `path` only when the block exits cleanly.
+`video_writer(path, fps, size)` is a context manager for writing a video
+atomically: frames go to a temporary file next to `path`, which replaces
+`path` only when the block exits cleanly. The codec follows the extension:
+".mp4" is MPEG-4 part 2 ('mp4v', what every OpenCV build writes and desktop
+players read; browsers mostly do not play it), ".webm" is VP9 (else VP8),
+which browsers play (OpenCV's pip wheels write it; `can_write(".webm")`
+says whether this one does).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 
 import cv2
 import numpy as np
+
+from egokin.io import new_file_mode
 
 FPS = 30.0
 
@@ -145,14 +152,52 @@ def video_info(path: str | os.PathLike) -> VideoInfo:
     cap.release()
 
 
+# Codecs tried in order per extension (OpenCV fourcc codes).
+CODECS = {".mp4": ("mp4v",), ".webm": ("VP90", "VP80")}
+
+
+def _codecs(name: str) -> tuple[str, ...]:
+  ext = os.path.splitext(name)[1].lower()
+  if ext not in CODECS:
+    raise ValueError(f"{name}: video extension must be one of "
+                     f"{', '.join(CODECS)}, got {ext!r}")
+  return CODECS[ext]
+
+
+def _open_writer(tmp: str, codecs: tuple[str, ...], fps: float,
+                 size: tuple[int, int]):
+  for code in codecs:
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*code), float(fps),
+                             size)
+    if writer.isOpened():
+      return writer
+    writer.release()
+  return None
+
+
+@functools.lru_cache(maxsize=None)
+def can_write(ext: str) -> bool:
+  """Whether this OpenCV build writes videos with extension `ext` (".mp4",
+  ".webm"), tried once on a 16 x 16 frame in a temporary folder."""
+  codecs = _codecs("x" + ext)
+  with tempfile.TemporaryDirectory() as d:
+    tmp = os.path.join(d, "probe" + ext)
+    writer = _open_writer(tmp, codecs, 30.0, (16, 16))
+    if writer is None:
+      return False
+    writer.write(np.zeros((16, 16, 3), np.uint8))
+    writer.release()
+    return os.path.getsize(tmp) > 0
+
+
 @contextlib.contextmanager
 def video_writer(path: str | os.PathLike, fps: float,
                  size: tuple[int, int]) -> Iterator[Callable[[np.ndarray],
                                                              None]]:
-  """Writes an mp4 (codec 'mp4v') atomically.
+  """Writes a video atomically, codec by extension (module docstring).
 
   Args:
-    path: destination file (its directory must exist); ".mp4" recommended.
+    path: destination file (its directory must exist), ".mp4" or ".webm".
     fps: frame rate stored in the container.
     size: (width, height) of every frame, pixels.
 
@@ -160,21 +205,25 @@ def video_writer(path: str | os.PathLike, fps: float,
     `write(frame)`, taking (H, W, 3) uint8 RGB frames.
 
   Raises:
-    RuntimeError: OpenCV cannot open an mp4 writer (no FFmpeg backend).
+    ValueError: another extension.
+    RuntimeError: OpenCV cannot open a writer for it (no FFmpeg backend, or
+      no encoder for the codec).
   """
   name = os.fspath(path)
+  codecs = _codecs(name)
+  ext = os.path.splitext(name)[1].lower()
   directory = os.path.dirname(os.path.abspath(name))
   w, h = _as_size(size)
   # OpenCV picks the container from the extension, so keep it last.
   fd, tmp = tempfile.mkstemp(dir=directory,
                              prefix=f".{os.path.basename(name)}.",
-                             suffix=".tmp.mp4")
+                             suffix=".tmp" + ext)
   os.close(fd)
-  writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
-                           (w, h))
+  writer = _open_writer(tmp, codecs, fps, (w, h))
   try:
-    if not writer.isOpened():
-      raise RuntimeError(f"{name}: OpenCV cannot open an mp4v video writer")
+    if writer is None:
+      raise RuntimeError(f"{name}: OpenCV cannot open a video writer with "
+                         f"codec {' or '.join(codecs)}")
 
     def write(frame: np.ndarray) -> None:
       frame = np.asarray(frame)
@@ -185,8 +234,10 @@ def video_writer(path: str | os.PathLike, fps: float,
 
     yield write
     writer.release()
+    os.chmod(tmp, new_file_mode(name))  # not mkstemp's 0o600
     os.replace(tmp, name)
   finally:
-    writer.release()
+    if writer is not None:
+      writer.release()
     with contextlib.suppress(FileNotFoundError):
       os.unlink(tmp)

@@ -56,9 +56,11 @@ class Page:
   def image(self, path: str, caption: str = "") -> None:
     self._parts.append(("image", path, caption))
 
-  def video(self, path: str, caption: str = "", poster: str | None = None
-            ) -> None:
-    self._parts.append(("video", path, caption, poster or ""))
+  def video(self, path: str, caption: str = "", poster: str | None = None,
+            web: str | None = None) -> None:
+    """A video: `path` (mp4), `web` its WebM twin (played first where
+    given), `poster` a still shown before playing."""
+    self._parts.append(("video", path, caption, poster or "", web or ""))
 
   def link(self, path: str, text: str) -> None:
     self._parts.append(("link", path, text))
@@ -83,15 +85,19 @@ class Page:
                     f'{html.escape(f[1], quote=True)}">{caption(f[1])}'
                     "</figure>")
       elif kind == "video":
-        src, cap, poster = f
+        src, cap, poster, web = f
         frames = (f', or see <a href="{rel(poster)}">its frames</a>'
                   if poster else "")
         attr = f' poster="{rel(poster)}"' if poster else ""
+        sources = (f'<source src="{rel(web)}" type="video/webm">'
+                   if web else "") + \
+            f'<source src="{rel(src)}" type="video/mp4">'
+        note = ("" if web else f" (mp4v: if your browser does not play it, "
+                f"download it{frames})")
         body.append(
-            f'<figure><video controls preload="metadata"{attr} '
-            f'src="{rel(src)}"></video>{caption(cap)}<a href="{rel(src)}">'
-            f"{html.escape(os.path.basename(src))}</a> (mp4v: if your "
-            f"browser does not play it, download it{frames})</figure>")
+            f'<figure><video controls preload="metadata"{attr}>{sources}'
+            f"</video>{caption(cap)}<a href=\"{rel(src)}\">"
+            f"{html.escape(os.path.basename(src))}</a>{note}</figure>")
       else:
         body.append(f'<p><a href="{rel(f[0])}">{html.escape(f[1])}</a></p>')
     title = html.escape(self.title)

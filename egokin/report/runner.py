@@ -338,9 +338,11 @@ def markdown(payload: dict, out_dir: str) -> str:
         out += [f"- {name}: failed on {res['errors']} takes (see "
                 "results.json)"]
       for v in res["videos"]:
+        web = (f", [webm]({_rel(v['web'], out_dir)})" if v.get("web")
+               else "")
         out += [f"- video, {name}, {v['take']}: [{_rel(v['path'], out_dir)}]"
                 f"({_rel(v['path'], out_dir)}) ([frames]"
-                f"({_rel(v['sheet'], out_dir)}); {v['backend']})"]
+                f"({_rel(v['sheet'], out_dir)}){web}; {v['backend']})"]
   if payload["curves"]:
     out += ["", "## Training curves", ""]
     out += [f"![{c['run']}]({_rel(c['png'], out_dir)})" for c in
@@ -367,7 +369,8 @@ def html_page(payload: dict, out_dir: str) -> page_lib.Page:
     for name, res in entry["methods"].items():
       for v in res["videos"]:
         page.video(v["path"], f"{name}, {v['take']}: input | estimate | "
-                   f"ground truth ({v['backend']})", poster=v["sheet"])
+                   f"ground truth ({v['backend']})", poster=v["sheet"],
+                   web=v.get("web"))
   if payload["curves"]:
     page.heading("Training curves")
     for c in payload["curves"]:

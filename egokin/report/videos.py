@@ -15,13 +15,16 @@ fixed world direction, so a drifting estimate drifts on screen. Rendering is
 headless MuJoCo (`egokin.observe.render`: EGL, else OSMesa) in the take's
 procedurally textured room (walls hidden from the outside camera). When no GL
 backend works, a matplotlib skeleton video of the same three panels is written
-instead, and one line on stderr says so. A PNG "contact sheet" (4 frames
-stacked) is written next to the video for pages whose browser cannot play
-the mp4v codec.
+instead, and one line on stderr says so. With `web=True` (default) the same
+frames also go to a WebM (VP9) next to the mp4, which browsers play (they
+mostly do not play mp4v; `egokin.observe.video`), when this OpenCV writes
+WebM. A PNG "contact sheet" (4 frames stacked) is written next to the video
+as well.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import os
@@ -57,6 +60,7 @@ class VideoRecord:
   width: int
   height: int
   backend: str  # "mujoco" or "skeleton"
+  web: str | None = None  # the WebM twin of `path`, if written
 
 
 @functools.lru_cache(maxsize=None)
@@ -215,7 +219,8 @@ def side_by_side_video(path: str, pred_qpos: np.ndarray,
                        ego_video: str | None = None, size: int = 128,
                        seed: int = 0, max_frames: int | None = None,
                        backend: str = "auto",
-                       labels: tuple[str, str, str] = LABELS) -> VideoRecord:
+                       labels: tuple[str, str, str] = LABELS,
+                       web: bool = True) -> VideoRecord:
   """Writes the three-panel video (see the module docstring).
 
   Args:
@@ -232,6 +237,7 @@ def side_by_side_video(path: str, pred_qpos: np.ndarray,
     max_frames: only the first frames.
     backend: "auto" (MuJoCo, else skeleton), "mujoco" or "skeleton".
     labels: panel captions (drawn when size >= 64).
+    web: also write the WebM twin (same name, ".webm") when OpenCV can.
 
   Returns:
     A `VideoRecord`.
@@ -269,14 +275,19 @@ def side_by_side_video(path: str, pred_qpos: np.ndarray,
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
   keep = set(np.linspace(0, n - 1, min(SHEET_FRAMES, n)).astype(int).tolist())
   sheet, count = [], 0
-  with video_lib.video_writer(path, FPS, (3 * size, size)) as write:
+  web_path = (os.path.splitext(path)[0] + ".webm"
+              if web and video_lib.can_write(".webm") else None)
+  with contextlib.ExitStack() as stack:
+    writers = [stack.enter_context(video_lib.video_writer(
+        p, FPS, (3 * size, size))) for p in (path, web_path) if p]
     for t, panels in enumerate(frames):
       frame = np.concatenate([_label(p, s) for p, s in zip(panels, labels)],
                              1)
-      write(frame)
+      for write in writers:
+        write(frame)
       count += 1
       if t in keep:
         sheet.append(frame)
   sheet_path = os.path.splitext(path)[0] + ".png"
   _write_sheet(sheet_path, sheet)
-  return VideoRecord(path, sheet_path, count, 3 * size, size, used)
+  return VideoRecord(path, sheet_path, count, 3 * size, size, used, web_path)
