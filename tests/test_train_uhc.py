@@ -1,8 +1,10 @@
-"""`egokin train uhc` on the CPU smoke config: it trains, logs, checkpoints."""
+"""`egokin train uhc` on the CPU smoke config: it trains, logs, checkpoints,
+warm-starts."""
 
 import json
 import pathlib
 
+import jax
 import numpy as np
 import pytest
 
@@ -36,6 +38,93 @@ def test_train_uhc_smoke(trained_run):
                       or k.startswith("ppo/")]).all()
   # A fresh run refuses a directory that already has checkpoints.
   assert main(["train", "uhc", "--config", SMOKE, "--out", str(out)]) == 2
+
+
+def _smoke_env(cfg):
+  """The training env `uhc.run` builds for `cfg`."""
+  lib = uhc.load_motions(cfg.motions)
+  idx = lib.indices("train")
+  return uhc.make_train_env(cfg, lib.subset(idx if idx.size
+                                            else list(range(lib.num_clips))))
+
+
+def _first_state(calls):
+  """A stand-in train step that records the states it gets: the loop runs
+  without compiling PPO."""
+  def step(ts):
+    calls.append(ts)
+    return ts.replace(iteration=ts.iteration + 1), {}
+  return step
+
+
+@pytest.mark.timeout(900)
+def test_init_copies_params_and_normaliser_into_a_fresh_run(
+    trained_run, tmp_path, capsys):
+  from egokin.train.checkpoint import Checkpointer
+  from egokin.train.loop import train
+  from egokin.train.ppo import make_optimizer
+  src = Checkpointer(str(trained_run), None, read_only=True)
+  saved, _ = src.restore_raw(1)
+  saved_shapes = src.saved_shapes(1)
+  src.close()
+  # Wider motions (3 clips, another seed) and another seed: the sampler and
+  # env states differ from the checkpoint's; only params / normaliser move.
+  cfg = uhc.load_run_config(SMOKE, ["motions.n=3", "motions.seed=1",
+                                    "ppo.seed=7", "ppo.total_iterations=1"])
+  env = _smoke_env(cfg)
+  assert (int(env.num_starts),) != saved_shapes["sampler/score"]
+  calls, out = [], tmp_path / "init"
+  train(env, cfg.ppo, str(out), init=str(trained_run),
+        progress_fn=lambda i, m: None, train_step=_first_state(calls))
+  ts = calls[0]
+  assert int(ts.iteration) == 0
+  jax.tree.map(np.testing.assert_array_equal, ts.params, saved["params"])
+  assert float(saved["normaliser"]["count"]) > 0  # the source has data
+  for k in ("count", "mean", "m2"):
+    np.testing.assert_array_equal(getattr(ts.normaliser, k),
+                                  saved["normaliser"][k])
+  # The optimiser starts over: Adam's count and moments are zero (the
+  # source's are not after an iteration).
+  jax.tree.map(np.testing.assert_array_equal, ts.opt_state,
+               make_optimizer(cfg.ppo).init(ts.params))
+  assert all(not np.any(x) for x in jax.tree.leaves(ts.opt_state))
+  assert any(np.any(x) for x in jax.tree.leaves(saved["opt_state"]))
+  assert not np.array_equal(ts.key, saved["key"])
+  assert not np.any(ts.episode_length) and not np.any(ts.sampler.count)
+  info = json.loads((out / "init.json").read_text())
+  assert info["source"] == str(trained_run) and info["step"] == 1
+  assert capsys.readouterr().out.count(f"{trained_run} (ckpt_1)") == 1
+  # An init on a directory that already has checkpoints is refused.
+  with pytest.raises(FileExistsError, match="already holds checkpoints"):
+    train(env, cfg.ppo, str(out), init=str(trained_run),
+          progress_fn=lambda i, m: None, train_step=_first_state([]))
+
+
+@pytest.mark.timeout(900)
+def test_init_with_other_network_sizes_names_the_parameter(trained_run,
+                                                            tmp_path):
+  cfg = uhc.load_run_config(SMOKE, ["ppo.policy_hidden_sizes=32,32"])
+  with pytest.raises(ValueError) as e:
+    uhc.run(cfg, str(tmp_path / "run"), init=str(trained_run))
+  msg = str(e.value)
+  assert str(trained_run) in msg and "ckpt_1" in msg
+  assert "params/policy/params/hidden_0/kernel is (" in msg
+  assert "params/policy/params/hidden_0/bias is (64,) in the checkpoint, " \
+         "(32,) in this run" in msg
+  assert "params/value" not in msg  # the value net still fits
+  assert not (tmp_path / "run" / "init.json").exists()
+
+
+def test_init_and_resume_together_are_refused(tmp_path, capsys):
+  with pytest.raises(SystemExit) as e:
+    main(["train", "uhc", "--config", SMOKE, "--out", str(tmp_path / "a"),
+          "--resume", str(tmp_path / "b"), "--init", str(tmp_path / "c")])
+  assert e.value.code == 2
+  assert "not allowed with argument" in capsys.readouterr().err
+  with pytest.raises(ValueError, match="pass one"):
+    uhc.run(uhc.load_run_config(SMOKE), str(tmp_path / "a"), resume=True,
+            init=str(tmp_path / "c"))
+  assert not (tmp_path / "a").exists()
 
 
 @pytest.mark.parametrize("sets,match", [
@@ -76,6 +165,18 @@ def test_eval_uhc_mujoco_backend(trained_run, tmp_path):
     assert clip["mpjpe"] > 0 and np.isfinite(clip["mpjpe"])
     assert clip["global_mpjpe"] >= 0.5 * clip["mpjpe"]
   assert main(["eval", "uhc", "--checkpoint", str(tmp_path)]) == 2
+  # Other motions than the run's (its sampler state has the run library's
+  # shapes): only the networks and the normaliser are restored.
+  other = tmp_path / "other"
+  assert main(["synth", "motions", "--n", "3", "--seed", "9", "--kinds",
+               "walk", "--min-seconds", "1", "--max-seconds", "1",
+               "--test-fraction", "1", "--out", str(other)]) == 0
+  out2 = tmp_path / "eval_other.json"
+  assert main(["eval", "uhc", "--checkpoint", str(trained_run), "--backend",
+               "mujoco", "--motions", str(other / "motions.npz"),
+               "--json", str(out2)]) == 0
+  r2 = json.loads(out2.read_text())
+  assert r2["iteration"] == 1 and r2["summary"]["all"]["clips"] == 3
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ def _train(args) -> int:
   from egokin.train import uhc
   cfg = uhc.load_run_config(args.config, args.set)
   resume = args.resume if args.resume else None
-  ts, history = uhc.run(cfg, args.out, resume=resume)
+  ts, history = uhc.run(cfg, args.out, resume=resume, init=args.init or None)
   if history:
     it, m = history[-1]
     keys = [k for k in ("episode/return", "episode/length", "env/reward")
@@ -24,5 +24,12 @@ def add_parser(train_sub) -> None:
                  metavar="SECTION.KEY=VALUE",
                  help="override, e.g. ppo.num_envs=16 or env.fall_distance=0.4")
   p.add_argument("--out", default="runs/uhc", help="run directory")
-  p.add_argument("--resume", help="continue from the newest checkpoint in DIR")
+  start = p.add_mutually_exclusive_group()
+  start.add_argument("--resume", metavar="DIR",
+                     help="continue from the newest checkpoint in DIR")
+  start.add_argument("--init", metavar="DIR",
+                     help="start a fresh run (iteration 0; optimiser, "
+                     "sampler and RNG from this config) from the policy / "
+                     "value params and observation normaliser of the newest "
+                     "checkpoint in DIR")
   p.set_defaults(func=_train)

@@ -7,6 +7,8 @@ item is the `PPOConfig` as JSON. The env state is stored through
 `env.save_state` (vmapped over envs; called once on the whole batch for a
 batched env, `env.batched`) when the env has it, and rebuilt with
 `env.load_state`; otherwise the whole batched `State` is stored.
+`restore_latest_fields` reads only some fields of a state (a warm start's
+params and normaliser), so the rest may come from another env or config.
 
 `StopRequest` turns SIGINT / SIGTERM into a flag the host loop polls, so it
 can write a checkpoint and return; a second signal raises KeyboardInterrupt.
@@ -21,6 +23,7 @@ from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
+from etils import epath
 
 from egokin.envs.base import is_batched, supports_save_state
 
@@ -43,6 +46,34 @@ def _from_saved(saved, env):
     return saved.replace(
         env_state=_batch_fn(env, env.load_state)(saved.env_state))
   return saved
+
+
+def _path_name(path) -> str:
+  """'params/policy/params/Dense_0/kernel' of a key path (dicts, dataclass
+  fields, sequences)."""
+  names = (getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))
+           for k in path)
+  return "/".join(str(n) for n in names)
+
+
+def _leaf_shapes(tree) -> dict[str, tuple[int, ...]]:
+  leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+  return {_path_name(p): tuple(x.shape) for p, x in leaves}
+
+
+def _shape_mismatches(saved: dict, wanted: dict) -> list[str]:
+  """Lines naming each leaf path whose saved and wanted shapes differ, or
+  that only one of the two trees has."""
+  out = []
+  for name in sorted(set(saved) | set(wanted)):
+    s, w = saved.get(name), wanted.get(name)
+    if s is None:
+      out.append(f"{name} {w} is not in the checkpoint")
+    elif w is None:
+      out.append(f"{name} {s} of the checkpoint is not in this run")
+    elif s != w:
+      out.append(f"{name} is {s} in the checkpoint, {w} in this run")
+  return out
 
 
 class Checkpointer:
@@ -94,6 +125,39 @@ class Checkpointer:
         state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
     return out.state, dict(out.config)
 
+  def saved_shapes(self, step: int) -> dict[str, tuple[int, ...]]:
+    """{'params/policy/params/Dense_0/kernel': shape, ...}: every array of
+    the saved state of `step`, read from its metadata (no arrays loaded)."""
+    handler = ocp.StandardCheckpointHandler()
+    try:
+      tree = handler.metadata(epath.Path(self.directory)
+                              / f"{STEP_PREFIX}_{step}" / "state").tree
+    finally:
+      handler.close()
+    return _leaf_shapes(tree)
+
+  def restore_fields(self, step: int, template: dict) -> dict:
+    """{field: subtree} of `step`: only the saved state's top-level fields
+    named in `template` ({field: that field of a template TrainState, e.g. a
+    fresh one}), restored into the template's structure. The other fields
+    (env states, sampler, optimiser) are not read, so they may come from
+    another env or config. Raises ValueError naming the directory, each
+    parameter path and both shapes when the saved fields' trees or leaf
+    shapes differ from the template's."""
+    saved = {k: v for k, v in self.saved_shapes(step).items()
+             if k.split("/", 1)[0] in template}
+    bad = _shape_mismatches(saved, _leaf_shapes(template))
+    if bad:
+      raise ValueError(f"{self.directory} (ckpt_{step}) does not fit this "
+                       "run's networks / observations: " + "; ".join(bad))
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+    out = self._manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.PyTreeRestore(
+            item=abstract, partial_restore=True,
+            restore_args=ocp.checkpoint_utils.construct_restore_args(
+                abstract))))
+    return dict(out.state)
+
   def close(self) -> None:
     self._manager.close()
 
@@ -107,6 +171,20 @@ def restore_latest(directory: str, template, env=None):
   try:
     step = ckpt.latest_step()
     return None if step is None else ckpt.restore(step, template)
+  finally:
+    ckpt.close()
+
+
+def restore_latest_fields(directory: str, template: dict):
+  """({field: subtree}, step) of the newest checkpoint in `directory`, or
+  None when there is none; see `Checkpointer.restore_fields`."""
+  if not os.path.isdir(directory):
+    return None
+  ckpt = Checkpointer(directory, max_to_keep=None, read_only=True)
+  try:
+    step = ckpt.latest_step()
+    return None if step is None else (ckpt.restore_fields(step, template),
+                                      step)
   finally:
     ckpt.close()
 

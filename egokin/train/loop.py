@@ -1,5 +1,6 @@
-"""The host loop: build or restore a TrainState, run jitted iterations, log
-through one `progress_fn(iteration, metrics)`, checkpoint, stop cleanly.
+"""The host loop: build, restore or warm-start a TrainState, run jitted
+iterations, log through one `progress_fn(iteration, metrics)`, checkpoint,
+stop cleanly.
 
 The loop only moves metrics to the host, evaluates, logs and checkpoints; all
 training work is in the jitted `train_step` (`egokin.train.ppo`).
@@ -18,12 +19,17 @@ import jax
 import numpy as np
 
 from egokin.io import atomic_write_json
-from egokin.train.checkpoint import Checkpointer, StopRequest, restore_latest
+from egokin.train.checkpoint import (Checkpointer, StopRequest,
+                                     restore_latest, restore_latest_fields)
 from egokin.train.config import PPOConfig
-from egokin.train.ppo import (TrainState, make_eval, make_train_state,
-                              make_train_step)
+from egokin.train.ppo import (TrainState, make_eval, make_optimizer,
+                              make_train_state, make_train_step)
 
 ProgressFn = Callable[[int, dict], None]
+
+# A warm start (`init`) takes these TrainState fields from its checkpoint.
+INIT_FIELDS = ("params", "normaliser")
+INIT_FILE = "init.json"
 
 
 class DefaultProgress:
@@ -48,6 +54,10 @@ class DefaultProgress:
                           refresh=False)
     self._bar.update(1)
 
+  def note(self, text: str) -> None:
+    """One line above the bar."""
+    self._bar.write(text)
+
   def close(self) -> None:
     self._bar.close()
     self._writer.close()
@@ -58,7 +68,30 @@ def _to_host(metrics: dict) -> dict[str, float]:
   return {k: float(v) for k, v in jax.device_get(metrics).items()}
 
 
-def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None):
+def check_start(resume, init) -> None:
+  """Refuses a resume together with a warm start (they start differently)."""
+  if resume and init:
+    raise ValueError(f"init ({init}) starts a fresh run from another run's "
+                     f"params; resume ({resume}) continues a run: pass one")
+
+
+def _warm_start(fresh: TrainState, cfg: PPOConfig, init: str):
+  """(state, step): `fresh` with the policy / value params and observation
+  normaliser of the newest checkpoint in `init` (restored into `fresh`'s
+  own fields, so the shapes must match) and its optimiser state initialised
+  anew for them; iteration, sampler, env states and RNG stay `fresh`'s."""
+  restored = restore_latest_fields(
+      init, {k: getattr(fresh, k) for k in INIT_FIELDS})
+  if restored is None:
+    raise FileNotFoundError(f"no checkpoint to initialise from in {init}")
+  fields, step = restored
+  return fresh.replace(**fields, opt_state=make_optimizer(cfg).init(
+      fields["params"])), step
+
+
+def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
+                   init=None):
+  """(state, the init checkpoint's step or None)."""
   # Fresh and restored states are both committed to one device: orbax
   # restores committed arrays, and jit compiles committed and uncommitted
   # inputs separately.
@@ -71,7 +104,10 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None):
           f"{out_dir} already holds checkpoints (latest ckpt_"
           f"{ckpt.latest_step()}); pass resume=True to continue from them or "
           f"choose another out_dir")
-    return jax.device_put(fresh, device)
+    step = None
+    if init:
+      fresh, step = _warm_start(fresh, cfg, str(init))
+    return jax.device_put(fresh, device), step
   source = out_dir if resume is True else str(resume)
   restored = restore_latest(source, fresh, env)
   if restored is None:
@@ -82,13 +118,25 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None):
   if changed:
     warnings.warn(f"resuming with a config that differs from the saved one "
                   f"(saved, now): {changed}")
-  return jax.device_put(ts, device)
+  return jax.device_put(ts, device), None
+
+
+def _record_init(out_dir: str, init: str, step: int, progress_fn) -> None:
+  """out_dir/init.json ({source, step, fields}) and one progress line."""
+  source = os.path.abspath(init)
+  atomic_write_json(os.path.join(out_dir, INIT_FILE),
+                    {"source": source, "step": step,
+                     "fields": list(INIT_FIELDS)})
+  note = getattr(progress_fn, "note", print)
+  note(f"init: policy / value params and observation normaliser from "
+       f"{source} (ckpt_{step}); iteration, optimiser, sampler and RNG fresh")
 
 
 def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
           progress_fn: ProgressFn | None = None,
           train_step: Callable | None = None,
           make_state: Callable[[], object] | None = None,
+          init: str | None = None,
           ) -> tuple[TrainState, list[tuple[int, dict]]]:
   """Trains until cfg.total_iterations iterations are done.
 
@@ -111,16 +159,29 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
       `egokin.train.kinpoly_dyna`); default `make_train_state(key, env,
       cfg)`. Such a cfg needs total_iterations, checkpoint_every,
       keep_checkpoints, eval_every, seed and to_dict().
+    init: a warm start: a run directory whose newest checkpoint (of this
+      trainer, any env or config with the same network and observation
+      shapes) gives the policy / value params and the observation
+      normaliser of an otherwise fresh run (iteration 0, optimiser state
+      initialised for those params, fresh sampler, env states and RNG from
+      cfg.seed); recorded in out_dir/init.json ({source, step, fields}).
+      Not with `resume` or `make_state`; a mismatched shape raises
+      ValueError naming the parameter and both shapes.
   Returns:
     (final TrainState, [(iteration, metrics), ...] of the iterations run
     here). A SIGINT / SIGTERM stops after the current iteration with a
     checkpoint.
   """
+  check_start(resume, init)
+  if init and make_state is not None:
+    raise ValueError("init copies the PPO TrainState's params and normaliser;"
+                     " it does not apply to a custom make_state")
   os.makedirs(out_dir, exist_ok=True)
   ckpt = Checkpointer(out_dir, cfg.keep_checkpoints, env)
   own_progress = progress_fn is None
   try:
-    ts = _initial_state(env, cfg, out_dir, resume, ckpt, make_state)
+    ts, init_step = _initial_state(env, cfg, out_dir, resume, ckpt,
+                                   make_state, init)
     atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
     step = train_step if train_step is not None else make_train_step(env, cfg)
     evaluate = make_eval(env, cfg) if cfg.eval_every else None
@@ -128,6 +189,8 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
     if own_progress:
       progress_fn = DefaultProgress(out_dir, cfg.total_iterations,
                                     int(ts.iteration))
+    if init_step is not None:
+      _record_init(out_dir, str(init), init_step, progress_fn)
     history = []
     with StopRequest() as stop:
       t_last = time.perf_counter()

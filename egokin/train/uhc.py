@@ -164,9 +164,13 @@ def make_train_env(cfg: RunConfig, library):
   return ImitationEnv(library, env_cfg)
 
 
-def run(cfg: RunConfig, out_dir: str, resume=None, split: str = "train"):
-  """Builds the env on the train split and trains; see `egokin.train.loop`."""
-  from egokin.train.loop import train
+def run(cfg: RunConfig, out_dir: str, resume=None, init=None,
+        split: str = "train"):
+  """Builds the env on the train split and trains; see `egokin.train.loop`
+  (`resume`, and `init`: a fresh run from another run's params and
+  normaliser, e.g. a walking run's for a wider motion library)."""
+  from egokin.train.loop import check_start, train
+  check_start(resume, init)
   lib = load_motions(cfg.motions)
   idx = lib.indices(split)
   if idx.size == 0:  # tiny libraries may have no test clip; train on all
@@ -174,4 +178,4 @@ def run(cfg: RunConfig, out_dir: str, resume=None, split: str = "train"):
   env = make_train_env(cfg, lib.subset(idx))
   os.makedirs(out_dir, exist_ok=True)
   atomic_write_json(os.path.join(out_dir, "run.json"), cfg.to_dict())
-  return train(env, cfg.ppo, out_dir, resume=resume)
+  return train(env, cfg.ppo, out_dir, resume=resume, init=init)

@@ -116,14 +116,22 @@ def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
       os.path.isfile(os.path.join(run_dir, "uhc.json")):
     return _load_shipped(run_dir, library, split)
   cfg = _run_config(run_dir)
-  env, lib = _eval_env(cfg, library, split, run_dir)
-  ts, _ = restore_run(run_dir, lib, scene=env.scene)
+  env, _ = _eval_env(cfg, library, split, run_dir)
   ppo = cfg.ppo
+  # Only the networks and the normaliser are read: the rest of a checkpoint
+  # (the sampler's per-clip state, env states) has the shapes of the run's
+  # own training library, not of the library evaluated.
+  template = make_train_state(jax.random.PRNGKey(0), env, ppo)
+  restored = ckpt_lib.restore_latest_fields(
+      run_dir, {"params": template.params, "normaliser": template.normaliser})
+  if restored is None:
+    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
+  fields, step = restored
   networks = make_ppo_networks(env.observation_size, env.action_size, ppo)
   apply = make_policy_apply(networks, ppo, deterministic=True)
-  params = (ts.params, ts.normaliser)
+  params = (fields["params"], fields["normaliser"])
   act = jax.jit(lambda obs: apply(params, obs, jax.random.PRNGKey(0))[0])
-  return Policy(env=env, act=act, iteration=int(ts.iteration))
+  return Policy(env=env, act=act, iteration=int(step))
 
 
 def _rollout_mjx(policy: Policy, n_steps: int):
