@@ -8,7 +8,9 @@
 # checkpoint and exits), then, with PACK set, writes RUN (newest checkpoint,
 # logs, configs) as PACK/uhc_run.tgz.part-aa, -ab, ... (15 MB pieces, the
 # device tool's file limit), PACK/uhc_asset/ (`egokin export uhc`) and
-# PACK/eval_mjx.json (`egokin eval uhc --backend mjx` on the test split). Unpack with
+# PACK/eval_mjx.json (`egokin eval uhc --backend mjx` on the test split).
+# With INIT=DIR and no checkpoint in RUN, the run starts from DIR's newest
+# checkpoint (`egokin train uhc --init`), from scratch if that fails. Unpack with
 #   cat uhc_run.tgz.part-* | tar xzf - -C DIR
 # The device calls that trained the shipped controller are listed in docs/UHC.md.
 set -euo pipefail
@@ -17,9 +19,19 @@ RUN=${RUN:-runs/uhc}
 BUDGET=${BUDGET:-480}
 CONFIG=${CONFIG:-experiments/uhc_h100.json}
 args=(train uhc --config "$CONFIG" --out "$RUN")
-if compgen -G "$RUN/ckpt_*" >/dev/null; then args+=(--resume "$RUN"); fi
+if compgen -G "$RUN/ckpt_*" >/dev/null; then args+=(--resume "$RUN")
+elif [ -n "${INIT:-}" ]; then args+=(--init "$INIT"); fi
 status=0
 timeout -s INT -k 90 "$BUDGET" python3 -m egokin.cli "${args[@]}" || status=$?
+if [ "$status" -ne 0 ] && [ "$status" -ne 124 ] && [ -n "${INIT:-}" ] \
+    && ! compgen -G "$RUN/ckpt_*" >/dev/null; then
+  # A warm start that could not start (e.g. shapes that do not fit) must not
+  # cost the call: train from scratch for what is left of the budget.
+  echo "--init $INIT failed ($status); training from scratch"
+  rm -rf "$RUN"; status=0
+  timeout -s INT -k 90 "$((BUDGET - SECONDS))" python3 -m egokin.cli \
+    train uhc --config "$CONFIG" --out "$RUN" || status=$?
+fi
 if [ "$status" -ne 0 ] && [ "$status" -ne 124 ]; then exit "$status"; fi
 if [ -n "${PACK:-}" ]; then
   # The controller alone (a few MB: what assets/uhc ships) and a quick MJX
