@@ -24,6 +24,7 @@ _COMMAND_MODULES = (
     "egokin.commands.sweep",
     "egokin.commands.features",
     "egokin.commands.eval",
+    "egokin.commands.curve",
     "egokin.commands.estimate",
     "egokin.commands.export",
     "egokin.commands.report",
