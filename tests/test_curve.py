@@ -17,8 +17,7 @@ def test_window_means_by_hand(tmp_path):
   rows = [{"iteration": i, "a": float(i), "s": (math.nan if i == 3 else 1.0)}
           for i in range(1, 7)]
   _write(tmp_path / "metrics.jsonl", rows)
-  got = curve.window_means(curve.read_metrics(
-      curve.metrics_path(str(tmp_path))), ["a", "s"], [3, 6], window=3)
+  got = curve.window_means(curve.read_metrics(str(tmp_path)), ["a", "s"], [3, 6], window=3)
   assert got[0]["first"] == 1 and got[0]["last"] == 3 and got[0]["rows"] == 3
   assert got[0]["a"] == pytest.approx(2.0)            # (1 + 2 + 3) / 3
   assert got[0]["s"] == pytest.approx(1.0)            # the NaN is left out
@@ -53,7 +52,7 @@ def test_bad_input_names_the_file_and_line(tmp_path, capsys):
   p = tmp_path / "m.jsonl"
   p.write_text('{"iteration": 1}\n{not json\n')
   assert main(["curve", str(p), "--keys", "x"]) == 2
-  assert f"{p}:2: not JSON" in capsys.readouterr().err
+  assert f"{p}: line 2: not JSON" in capsys.readouterr().err
   p.write_text('{"iteration": 1, "a": 1}\n')
   assert main(["curve", str(p), "--keys", "b"]) == 2
   assert "no row has ['b']" in capsys.readouterr().err

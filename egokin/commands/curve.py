@@ -24,10 +24,8 @@ def _ints(text: str) -> list[int]:
 def _curve(args) -> int:
   from egokin.io import atomic_write_json
   from egokin.train import curve
-  path = curve.metrics_path(args.run)
+  path = args.run
   rows = curve.read_metrics(path)
-  if not rows:
-    raise ValueError(f"{path}: no rows")
   keys = ([k for k in args.keys.split(",") if k] if args.keys
           else [k for k in curve.UHC_KEYS if k in rows[-1]])
   if not keys:

@@ -13,14 +13,14 @@ matplotlib is the optional `plot` extra: without it, both raise
 from __future__ import annotations
 
 import io
-import json
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from egokin.io import FileFormatError, atomic_write
+from egokin.io import atomic_write
+from egokin.train.curve import read_metrics_jsonl
 from egokin.model import smpl_constants as C
 
 # Metrics plotted first when a run logs them (UHC / kinematic policy runs).
@@ -53,33 +53,6 @@ def _save(fig, path: str) -> str:
   fig.clf()
   atomic_write(path, lambda f: f.write(buf.getvalue()))
   return path
-
-
-def read_metrics_jsonl(path: str) -> list[dict[str, Any]]:
-  """Rows of a metrics.jsonl file (a run directory or the file itself).
-
-  Raises:
-    FileNotFoundError; FileFormatError naming the file and line.
-  """
-  if os.path.isdir(path):
-    path = os.path.join(path, "metrics.jsonl")
-  if not os.path.isfile(path):
-    raise FileNotFoundError(f"{path}: no such metrics file")
-  rows = []
-  with open(path, encoding="utf-8") as f:
-    for i, line in enumerate(f, 1):
-      if not line.strip():
-        continue
-      try:
-        row = json.loads(line)
-      except json.JSONDecodeError as e:
-        raise FileFormatError(f"{path}: line {i}: not JSON ({e})") from None
-      if not isinstance(row, dict):
-        raise FileFormatError(f"{path}: line {i}: expected a JSON object")
-      rows.append(row)
-  if not rows:
-    raise FileFormatError(f"{path}: no rows")
-  return rows
 
 
 def curve_keys(rows: Sequence[Mapping[str, Any]],

@@ -11,41 +11,59 @@ from __future__ import annotations
 import json
 import math
 import os
+from typing import Any
+
+from egokin.io import FileFormatError
 
 # The columns `egokin curve` shows for a UHC run unless --keys says otherwise.
 UHC_KEYS = ("episode/length", "episode/return", "episode/success_rate",
             "env/body_pos_error", "ppo/clip_frac", "ppo/kl",
             "policy/action_abs")
+# The key that orders the rows (`iteration`; some trainers write `step`).
+STEP_KEYS = ("iteration", "step")
 
 
-def metrics_path(run: str) -> str:
-  """RUN/metrics.jsonl of a run directory, or `run` itself when a file."""
-  path = os.path.join(run, "metrics.jsonl") if os.path.isdir(run) else run
+def read_metrics_jsonl(path: str) -> list[dict[str, Any]]:
+  """Rows of a metrics.jsonl file (a run directory or the file itself).
+
+  Raises:
+    FileNotFoundError; FileFormatError naming the file and line.
+  """
+  if os.path.isdir(path):
+    path = os.path.join(path, "metrics.jsonl")
   if not os.path.isfile(path):
-    raise FileNotFoundError(f"{path}: no metrics file (a run directory of "
-                            "`egokin train ...` holds metrics.jsonl)")
-  return path
-
-
-def read_metrics(path: str) -> list[dict]:
-  """The rows of a metrics.jsonl, in file order. A line that is not a JSON
-  object with an integer `iteration` is an error naming the file and line;
-  a resumed run that re-ran iterations keeps the last row of each."""
-  by_iteration = {}
+    raise FileNotFoundError(f"{path}: no such metrics file")
+  rows = []
   with open(path, encoding="utf-8") as f:
-    for n, line in enumerate(f, 1):
+    for i, line in enumerate(f, 1):
       if not line.strip():
         continue
       try:
         row = json.loads(line)
       except json.JSONDecodeError as e:
-        raise ValueError(f"{path}:{n}: not JSON ({e.msg})") from None
-      if not isinstance(row, dict) or not isinstance(row.get("iteration"),
-                                                     int):
-        raise ValueError(f"{path}:{n}: expected an object with an integer "
-                         "'iteration' key")
-      by_iteration[row["iteration"]] = row
-  return [by_iteration[i] for i in sorted(by_iteration)]
+        raise FileFormatError(f"{path}: line {i}: not JSON ({e})") from None
+      if not isinstance(row, dict):
+        raise FileFormatError(f"{path}: line {i}: expected a JSON object")
+      rows.append(row)
+  if not rows:
+    raise FileFormatError(f"{path}: no rows")
+  return rows
+
+
+def read_metrics(path: str) -> list[dict]:
+  """The rows of a run directory's (or a file's) metrics.jsonl, by their
+  `iteration` (or `step`) key, ascending; a resumed run that re-ran
+  iterations keeps the last row of each. A row without an integer one is an
+  error naming the file and line."""
+  rows = read_metrics_jsonl(path)
+  key = next((k for k in STEP_KEYS if k in rows[0]), STEP_KEYS[0])
+  by_step = {}
+  for n, row in enumerate(rows, 1):
+    if not isinstance(row.get(key), int):
+      raise FileFormatError(f"{path}: row {n}: expected an integer "
+                            f"'{key}' key")
+    by_step[row[key]] = dict(row, iteration=row[key])
+  return [by_step[i] for i in sorted(by_step)]
 
 
 def window_means(rows: list[dict], keys, ends, window: int) -> list[dict]:
