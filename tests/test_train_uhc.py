@@ -179,6 +179,26 @@ def test_eval_uhc_mujoco_backend(trained_run, tmp_path):
   assert r2["iteration"] == 1 and r2["summary"]["all"]["clips"] == 3
 
 
+def test_export_uhc_records_its_evaluation(trained_run, tmp_path, capsys):
+  from egokin.policies import uhc as uhc_lib
+  ev = tmp_path / "eval.json"
+  summary = {"all": {"clips": 2, "success_rate": 0.5, "mpjpe": 80.0}}
+  ev.write_text(json.dumps({"iteration": 1, "backend": "mujoco",
+                            "split": "test", "summary": summary}))
+  out = tmp_path / "asset"
+  assert main(["export", "uhc", "--run", str(trained_run), "--out", str(out),
+               "--eval", str(ev)]) == 0
+  meta = json.loads((out / "uhc.json").read_text())
+  assert meta["eval"]["summary"] == summary and meta["eval"]["iteration"] == 1
+  assert uhc_lib.load_uhc(str(out)).hidden_sizes == (64, 64)
+  # An evaluation of another checkpoint than the one exported is refused.
+  ev.write_text(json.dumps({"iteration": 7, "summary": summary}))
+  assert main(["export", "uhc", "--run", str(trained_run), "--out",
+               str(tmp_path / "asset2"), "--eval", str(ev)]) == 2
+  assert "key 'iteration' is 7" in capsys.readouterr().err
+  assert not (tmp_path / "asset2").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_eval_backends_agree_over_parity_horizon(trained_run):

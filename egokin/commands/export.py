@@ -34,6 +34,13 @@ def _export_uhc(args) -> int:
   if args.eval:
     with open(args.eval) as f:
       result = json.load(f)
+    iteration = json.loads(dict(uhc.info)["provenance"])["iteration"]
+    if result.get("iteration") != iteration:
+      raise ValueError(
+          f"{args.eval}: key 'iteration' is {result.get('iteration')}, but "
+          f"the newest checkpoint of {args.run} is iteration {iteration}: "
+          f"evaluate it first (egokin eval uhc --checkpoint {args.run} "
+          f"--json {args.eval})")
     extra["eval"] = {k: result.get(k) for k in ("backend", "split",
                                                  "iteration", "summary")}
   uhc_lib.save_uhc(out, uhc, extra=extra)
