@@ -190,7 +190,16 @@ def test_export_uhc_records_its_evaluation(trained_run, tmp_path, capsys):
                "--eval", str(ev)]) == 0
   meta = json.loads((out / "uhc.json").read_text())
   assert meta["eval"]["summary"] == summary and meta["eval"]["iteration"] == 1
-  assert uhc_lib.load_uhc(str(out)).hidden_sizes == (64, 64)
+  shipped = uhc_lib.load_uhc(str(out))
+  assert shipped.hidden_sizes == (64, 64)
+  # The exported weights and normaliser are the checkpoint's (read here
+  # through the whole-TrainState restore, export reads only those fields).
+  from egokin.train import uhc_eval
+  ts, _ = uhc_eval.restore_run(str(trained_run))
+  jax.tree.map(np.testing.assert_array_equal,
+               jax.tree.map(np.asarray, shipped.params),
+               jax.tree.map(np.asarray, ts.params["policy"]))
+  np.testing.assert_array_equal(shipped.normaliser.mean, ts.normaliser.mean)
   # An evaluation of another checkpoint than the one exported is refused.
   ev.write_text(json.dumps({"iteration": 7, "summary": summary}))
   assert main(["export", "uhc", "--run", str(trained_run), "--out",

@@ -105,10 +105,14 @@ def from_run(run_dir: str) -> UHC:
   """The controller of the newest checkpoint of a `egokin train uhc` run."""
   from egokin.train import uhc_eval
   from egokin.train import uhc as uhc_run
-  ts, cfg = uhc_eval.restore_run(run_dir)
+  import types  # pylint: disable=import-outside-toplevel
+  cfg = uhc_eval.run_config(run_dir)
+  env = uhc_eval.train_env(cfg, uhc_run.load_motions(cfg.motions))
+  fields, step = uhc_eval.restore_networks(run_dir, env.observation_size,
+                                           env.action_size, cfg.ppo)
   info = {"run_dir": os.path.abspath(run_dir),
-          "iteration": int(ts.iteration), "run": cfg.to_dict()}
-  return from_train_state(ts, cfg.ppo, uhc_run.make_env_config(cfg.env),
+          "iteration": int(step), "run": cfg.to_dict()}
+  return from_train_state(types.SimpleNamespace(**fields), cfg.ppo, uhc_run.make_env_config(cfg.env),
                           info={"provenance": json.dumps(info, sort_keys=True)})
 
 

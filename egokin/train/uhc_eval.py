@@ -27,6 +27,7 @@ from egokin.motion.clip import ACTIONS
 from egokin.policies.networks import make_ppo_networks
 from egokin.train import checkpoint as ckpt_lib
 from egokin.train import uhc as uhc_run
+from egokin.train.normalize import init_normalizer
 from egokin.train.ppo import make_policy_apply, make_train_state
 
 
@@ -37,7 +38,7 @@ class Policy:
   iteration: int
 
 
-def _run_config(run_dir: str):
+def run_config(run_dir: str):
   run_json = os.path.join(run_dir, "run.json")
   if not os.path.isfile(run_json):
     raise FileNotFoundError(f"{run_dir}: no run.json (not a `egokin train "
@@ -45,7 +46,7 @@ def _run_config(run_dir: str):
   return uhc_run.load_run_config(run_json)
 
 
-def _train_env(cfg, lib, scene=None):
+def train_env(cfg, lib, scene=None):
   """The training env of a run: the checkpoint's shapes are its shapes (a
   grouped run's env state is stored per group, so its template is the
   grouped env; `scene` is then unused)."""
@@ -60,14 +61,33 @@ def _train_env(cfg, lib, scene=None):
 
 def restore_run(run_dir: str, library=None, scene=None):
   """(TrainState, RunConfig) of the newest checkpoint of a run directory."""
-  cfg = _run_config(run_dir)
+  cfg = run_config(run_dir)
   lib = library if library is not None else uhc_run.load_motions(cfg.motions)
-  train_env = _train_env(cfg, lib, scene)
-  template = make_train_state(jax.random.PRNGKey(0), train_env, cfg.ppo)
-  restored = ckpt_lib.restore_latest(run_dir, template, train_env)
+  env = train_env(cfg, lib, scene)
+  template = make_train_state(jax.random.PRNGKey(0), env, cfg.ppo)
+  restored = ckpt_lib.restore_latest(run_dir, template, env)
   if restored is None:
     raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
   return restored[0], cfg
+
+
+def restore_networks(run_dir: str, observation_size: int, action_size: int,
+                     ppo) -> tuple[dict, int]:
+  """({"params", "normaliser"}, step) of the newest checkpoint of a run.
+
+  Only the networks and the normaliser are read: the template is the
+  networks' init, so no env is reset (a GPU run config's thousands of envs
+  would be, by a whole `make_train_state`), and the rest of a checkpoint
+  (the sampler's per-clip state, env states) may have the shapes of another
+  library than the one evaluated.
+  """
+  networks = make_ppo_networks(observation_size, action_size, ppo)
+  template = {"params": networks.init(jax.random.PRNGKey(0)),
+              "normaliser": init_normalizer(observation_size)}
+  restored = ckpt_lib.restore_latest_fields(run_dir, template)
+  if restored is None:
+    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
+  return restored
 
 
 def _eval_env(cfg, library, split: str, where: str):
@@ -115,20 +135,12 @@ def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
   if not os.path.isfile(os.path.join(run_dir, "run.json")) and \
       os.path.isfile(os.path.join(run_dir, "uhc.json")):
     return _load_shipped(run_dir, library, split)
-  cfg = _run_config(run_dir)
+  cfg = run_config(run_dir)
   env, _ = _eval_env(cfg, library, split, run_dir)
-  ppo = cfg.ppo
-  # Only the networks and the normaliser are read: the rest of a checkpoint
-  # (the sampler's per-clip state, env states) has the shapes of the run's
-  # own training library, not of the library evaluated.
-  template = make_train_state(jax.random.PRNGKey(0), env, ppo)
-  restored = ckpt_lib.restore_latest_fields(
-      run_dir, {"params": template.params, "normaliser": template.normaliser})
-  if restored is None:
-    raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
-  fields, step = restored
-  networks = make_ppo_networks(env.observation_size, env.action_size, ppo)
-  apply = make_policy_apply(networks, ppo, deterministic=True)
+  fields, step = restore_networks(run_dir, env.observation_size,
+                                  env.action_size, cfg.ppo)
+  networks = make_ppo_networks(env.observation_size, env.action_size, cfg.ppo)
+  apply = make_policy_apply(networks, cfg.ppo, deterministic=True)
   params = (fields["params"], fields["normaliser"])
   act = jax.jit(lambda obs: apply(params, obs, jax.random.PRNGKey(0))[0])
   return Policy(env=env, act=act, iteration=int(step))
