@@ -151,6 +151,39 @@ def test_observation_is_t_ac_of_the_simulated_state(setup):
   np.testing.assert_array_equal(s.data.qvel[:C.NV], 0.0)
 
 
+def test_mujoco_backend_steps_c_mujoco(setup):
+  """backend="mujoco": one env step is the frozen UHC's controls on the
+  kinematic target integrated from the simulated pose, stepped by C MuJoCo
+  (`physics.mujoco_policy_step`, zero warm start) to float32 rounding."""
+  from egokin import physics
+  _, _, lib2, inputs, kin_cfg, uhc, _ = setup
+  env = dyna.DynaEnv(lib2, inputs, uhc, kin_cfg, dyna.DynaConfig(
+      objects=("chair",), backend="mujoco"))
+  s = jax.vmap(lambda c: env.reset_to(c, 3))(jnp.arange(2))
+  a = 0.05 * jax.random.normal(jax.random.PRNGKey(2), (2, ac.ACTION_SIZE))
+  s1 = jax.jit(jax.vmap(env.step))(s, a)
+  m = env.scene.model
+  for i in range(2):
+    q, v = s.data.qpos[i, :C.NQ], s.data.qvel[i, :C.NV]
+    target = ac.integrate(q, a[i], kin_cfg.dt)
+    ctrl, wrench = uhc_lib.uhc_control(uhc, q, v, target)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(s.data.qpos[i])
+    d.qvel[:] = np.asarray(s.data.qvel[i])
+    d.mocap_pos[:] = np.asarray(s.data.mocap_pos[i])
+    d.mocap_quat[:] = np.asarray(s.data.mocap_quat[i])
+    physics.mujoco_policy_step(m, d, np.asarray(ctrl, np.float64),
+                               np.asarray(wrench, np.float64),
+                               root_body=int(env.scene.ids.pelvis))
+    np.testing.assert_allclose(np.asarray(s1.data.qpos[i]), d.qpos,
+                               atol=2e-5)
+  assert kdyna.DynaTrainConfig(backend="mujoco").env_config().backend \
+      == "mujoco"
+  with pytest.raises(ValueError, match="backend"):
+    dyna.DynaEnv(lib2, inputs, uhc, kin_cfg,
+                 dyna.DynaConfig(objects=(), backend="warp"))
+
+
 def test_config_round_trip_and_errors():
   cfg = kdyna.DynaTrainConfig(num_envs=8, unroll_length=4, num_minibatches=2)
   assert kdyna.DynaTrainConfig.from_dict(cfg.to_dict()) == cfg

@@ -5,10 +5,12 @@ kinematic policy's per-step action a_t (82,: `egokin.policies.agent_centric`):
 
     q~_{t+1} = integrate(q_t, a_t)             T_finite from the SIMULATED q_t
     ctrl, wrench = uhc_control(uhc, q_t, qd_t, q~_{t+1})     the frozen UHC
-    (q_{t+1}, qd_{t+1}) = 15 MJX steps at 450 Hz
+    (q_{t+1}, qd_{t+1}) = 15 physics steps at 450 Hz
     obs = c_{t+1} = agent_centric_input(q_{t+1}, inputs of frame t+2)
 
-so the observation is the kinematic policy's next input, built from the
+(physics on MJX, or with `DynaConfig.backend = "mujoco"` on C MuJoCo
+through a host callback, the CPU backend of `ImitationEnv`), so the
+observation is the kinematic policy's next input, built from the
 simulated state, not from the kinematic estimate (the point of Alg. 2). The
 policy's GRU state lives with the trainer, not here.
 
@@ -71,6 +73,7 @@ class DynaConfig:
   reward: DynaRewardConfig = DynaRewardConfig()
   fall_distance: float = 0.5
   max_episode_steps: int = 150
+  backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs)
 
 
 def frame_inputs(inputs: Mapping[str, jnp.ndarray], clip, t
@@ -132,7 +135,8 @@ class DynaEnv:
     self.uhc = uhc
     self._sim = ImitationEnv(library, ImitationConfig(
         objects=config.objects, physics=config.physics,
-        fall_distance=config.fall_distance), scene=scene)
+        fall_distance=config.fall_distance, backend=config.backend),
+        scene=scene)
     self.scene = self._sim.scene
     self.mx = self._sim.mx
     self.observation_size = ac.input_size(kin_cfg)
@@ -196,10 +200,7 @@ class DynaEnv:
     q, v = data.qpos[:C.NQ], data.qvel[:C.NV]
     target = self.kinematic_target(q, action)
     ctrl, wrench = uhc_control(self.uhc, q, v, target)
-    data = physics.mjx_policy_step(
-        self.mx, data, ctrl, wrench, root_body=self._root_body,
-        n_substeps=self.cfg.physics.n_substeps)
-    return data, target
+    return self._sim.physics_step(data, ctrl, wrench), target
 
   def step(self, state: State, action: jnp.ndarray) -> State:
     info, lib = state.info, self.library

@@ -274,17 +274,22 @@ class ImitationEnv:
                              self.cfg.residual_force_scale,
                              self.cfg.residual_force_limit)
 
+  def physics_step(self, data, ctrl, wrench):
+    """One policy step of physics (`n_substeps` at 450 Hz) with PD targets
+    `ctrl` (69,) and the root wrench (6,, heading frame) held, on the
+    config's backend (MJX, or C MuJoCo through a host callback)."""
+    if self._cpu is not None:
+      return physics.mujoco_callback_policy_step(
+          self._cpu, data, ctrl, wrench, root_body=self._root_body)
+    return physics.mjx_policy_step(
+        self.mx, data, ctrl, wrench, root_body=self._root_body,
+        n_substeps=self.cfg.physics.n_substeps)
+
   def step(self, state: State, action: jnp.ndarray, sample_logits=None) -> State:
     info = state.info
     clip, frame = info["clip"], info["frame"]
     ctrl, wrench = self._ctrl_and_wrench(action, clip, frame)
-    if self._cpu is not None:
-      data = physics.mujoco_callback_policy_step(
-          self._cpu, state.data, ctrl, wrench, root_body=self._root_body)
-    else:
-      data = physics.mjx_policy_step(
-          self.mx, state.data, ctrl, wrench, root_body=self._root_body,
-          n_substeps=self.cfg.physics.n_substeps)
+    data = self.physics_step(state.data, ctrl, wrench)
     frame1 = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
     qpos, qvel = data.qpos[:C.NQ], data.qvel[:C.NV]
     diverged = physics.diverged(data.qpos, data.qvel)

@@ -71,6 +71,7 @@ class DynaTrainConfig:
   fall_distance: float = 0.5
   max_episode_steps: int = 150
   objects: tuple[str, ...] = ("chair", "box", "obstacle", "platform")
+  backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs)
   # Run.
   seed: int = 0
   total_iterations: int = 500
@@ -102,7 +103,8 @@ class DynaTrainConfig:
   def env_config(self) -> DynaConfig:
     return DynaConfig(objects=tuple(self.objects),
                       fall_distance=self.fall_distance,
-                      max_episode_steps=self.max_episode_steps)
+                      max_episode_steps=self.max_episode_steps,
+                      backend=self.backend)
 
   def to_dict(self) -> dict:
     return config_json.to_dict(self)
