@@ -2,6 +2,7 @@
 
     python experiments/dyna_data.py DATASET_DIR OUT.pkl [--kinds walk,sit]
         [--split train] [--max-takes N] [--checkpoint FEATURES_RUN]
+        [--meta META.yml]
 
 Dynamics-regulated training (`egokin train kinpoly --stage dyna`) reads only
 the per-frame states, the camera track, the object pose, the action and the
@@ -13,7 +14,8 @@ encoder (assets/features, what `egokin synth splits --features auto` uses)
 from the takes' flows, so a GPU call can carry the set (the session's
 carry limit is 64 MiB) and train on the takes the shipped controller can
 track (walk and sit, assets/uhc). Without a meta file every take of the
-pickle trains.
+pickle trains. --meta also writes a meta file putting every chosen take in
+--split (a held-out set for `egokin report --data OUT.pkl,meta=META.yml`).
 """
 import argparse
 import os
@@ -39,6 +41,8 @@ def main(argv=None) -> int:
   p.add_argument("--split", default="train", choices=("train", "test", "all"))
   p.add_argument("--max-takes", type=int, default=0,
                  help="at most N takes of each kind (0: all)")
+  p.add_argument("--meta", default=None,
+                 help="also write this meta file (the takes in --split)")
   p.add_argument("--checkpoint", default=None,
                  help="features run (default the shipped assets/features)")
   args = p.parse_args(argv)
@@ -67,7 +71,10 @@ def main(argv=None) -> int:
                                  take.get("cam_vels"))
     out[authors.FEATURES_KEY] = np.asarray(phi, np.float32)
     takes[n] = out
-  authors.write_authors_dataset(args.out, takes)
+  split = {} if args.meta is None else {
+      "meta_path": args.meta,
+      ("test" if args.split == "test" else "train"): list(takes)}
+  authors.write_authors_dataset(args.out, takes, **split)
   frames = sum(t["qpos"].shape[0] for t in takes.values())
   print(f"{args.out}: {len(takes)} takes ({per_kind}), {frames} frames, "
         f"{os.path.getsize(args.out) / 2**20:.1f} MiB")

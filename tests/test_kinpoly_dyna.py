@@ -259,3 +259,41 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   assert abs(cpu["head_height"][-1] - d.xpos[head, 2]) < 1e-4
   assert cpu["fell"] is (cpu["fall_frame"] is not None)
   assert not cpu["fell"] and cpu["head_height"].min() > 1.0
+
+
+@pytest.mark.slow
+def test_tiny_cpu_run_learns(setup, tmp_path):
+  """A tiny Alg. 2 run on the C MuJoCo backend improves what it trains:
+  the supervised losses on the states visited in simulation (pi_step) and
+  on ground-truth windows (pi_init) fall over 40 iterations. (The return is
+  not asserted: the frozen UHC here is a random network.)"""
+  from egokin.train.loop import train
+  _, data, lib2, inputs, kin_cfg, uhc, _ = setup
+  env = dyna.DynaEnv(lib2, inputs, uhc, kin_cfg, dyna.DynaConfig(
+      objects=("chair",), backend="mujoco", max_episode_steps=20))
+  policy = kin.make_kinematic_policy(kin_cfg)
+  params = kin.set_input_stats(policy.init(jax.random.PRNGKey(1)),
+                               *kinpoly_sl.fit_input_stats(policy, data))
+  sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
+  cfg = kdyna.DynaTrainConfig(num_envs=8, unroll_length=10, num_minibatches=2,
+                              ppo_epochs=2, sl_epochs=2, init_batch=4,
+                              init_length=10, value_hidden_sizes=(16,),
+                              policy_lr=3e-4, sl_lr=3e-3, value_lr=1e-3,
+                              total_iterations=40, checkpoint_every=40,
+                              objects=("chair",), backend="mujoco",
+                              max_episode_steps=20)
+  step = kdyna.make_train_step(env, policy, cfg, sl_cfg,
+                               jax.tree.map(jnp.asarray, data))
+  make = lambda: kdyna.make_train_state(jax.random.PRNGKey(0), env, policy,  # noqa: E731
+                                        params, cfg)
+  _, hist = train(env, cfg, str(tmp_path), progress_fn=lambda i, m: None,
+                  train_step=step, make_state=make)
+  series = {k: np.array([m[k] for _, m in hist])
+            for k in ("sl/loss", "init/loss")}
+  # pi_init's loss is on fresh ground-truth windows: it falls steadily.
+  init = series["init/loss"]
+  assert np.mean(init[-4:]) < 0.5 * np.mean(init[:4]), series
+  # pi_step's is on the states each iteration visits, which the policy and
+  # the falls change (single iterations spread 15-400): its median falls.
+  sl = series["sl/loss"]
+  assert np.median(sl[-10:]) < 0.8 * np.median(sl[:10]), series
