@@ -190,6 +190,13 @@ def test_config_round_trip_and_errors():
   assert cfg.batch_size == 32
   with pytest.raises(ValueError, match="divisible"):
     kdyna.DynaTrainConfig(num_envs=3, unroll_length=1, num_minibatches=2)
+  # The CPU run config parses (C MuJoCo physics, the chair alone).
+  import os  # pylint: disable=import-outside-toplevel
+  from egokin import config_json  # pylint: disable=import-outside-toplevel
+  cpu = config_json.load_json(kdyna.DynaTrainConfig, os.path.join(
+      os.path.dirname(__file__), "..", "experiments", "kinpoly_dyna_cpu.json"))
+  assert cpu.backend == "mujoco" and cpu.objects == ("chair",)
+  assert cpu.env_config().backend == "mujoco"
 
 
 @pytest.mark.slow
