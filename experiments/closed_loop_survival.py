@@ -1,0 +1,78 @@
+"""How long the closed loop stays up: frames to the first fall, per take.
+
+    python experiments/closed_loop_survival.py DATA.pkl KINPOLY_DIR [...]
+        [--meta META] [--split test] [--uhc DIR] [--gt-start]
+
+For each kinematic policy (an `egokin train kinpoly` run, sl or dyna, or an
+`egokin export kinpoly` directory) and each take of DATA (an authors'-layout
+pickle, e.g. from experiments/dyna_data.py; with --meta only its --split),
+runs `egokin.estimate.estimate_take` (the policy's mean action closed loop
+with the frozen UHC on C MuJoCo, the estimation every report method that
+simulates uses) and prints the first fall frame (`estimate.first_fall` of
+the head height) against the take's length, and the MPJPE (mm, pelvis
+relative) of the frames before it. --gt-start starts from the take's
+ground-truth first pose instead of pi_init's, which separates pi_init's
+error from the loop's. The S_inter of `egokin report` only says whether a
+take fell; this says when.
+"""
+import argparse
+import os
+import sys
+import types
+
+import numpy as np
+
+from egokin import estimate, kinematics
+from egokin.motion import authors
+from egokin.train.kinpoly_methods import take_inputs
+
+
+def _mpjpe_mm(qpos, gt_qpos) -> float:
+  import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+  p, _ = kinematics.forward_kinematics(jnp.asarray(qpos, jnp.float32))
+  g, _ = kinematics.forward_kinematics(jnp.asarray(gt_qpos, jnp.float32))
+  p = np.asarray(p) - np.asarray(p)[:, :1]
+  g = np.asarray(g) - np.asarray(g)[:, :1]
+  return float(np.mean(np.linalg.norm(p - g, axis=-1)) * 1000.0)
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("data", help="an authors'-layout dataset pickle")
+  p.add_argument("kinpoly", nargs="+", help="kinematic-policy directories")
+  p.add_argument("--meta", default=None)
+  p.add_argument("--split", default="test", choices=("train", "test"))
+  p.add_argument("--uhc", default=None, help="default assets/uhc")
+  p.add_argument("--gt-start", action="store_true")
+  args = p.parse_args(argv)
+  ds = authors.read_authors_dataset(args.data, args.meta)
+  names = getattr(ds, args.split) if args.meta else tuple(ds.takes)
+  if not names:
+    print(f"{args.data}: no {args.split} takes", file=sys.stderr)
+    return 1
+  for path in args.kinpoly:
+    models = estimate.load_models(path, args.uhc)
+    survived, frames = 0, 0
+    print(f"# {os.path.abspath(path)} ({models.source['stage']})")
+    for n in names:
+      take = ds.takes[n]
+      x = take_inputs(types.SimpleNamespace(take=take, features=None))
+      gt = np.asarray(take["qpos"], np.float64)
+      q0 = gt[0] if args.gt_start else None
+      out = estimate.estimate_take(models, x, qpos0=q0)
+      length = gt.shape[0]
+      fall = out["fall_frame"]
+      up = length if fall is None else int(fall)
+      survived += fall is None
+      frames += up
+      err = _mpjpe_mm(out["qpos"][:max(up, 1)], gt[:max(up, 1)])
+      print(f"{n}: {'no fall' if fall is None else f'falls at {fall}'} "
+            f"/ {length} frames, MPJPE before it {err:.1f} mm")
+    total = sum(ds.takes[n]["qpos"].shape[0] for n in names)
+    print(f"all: {survived}/{len(names)} takes without a fall, "
+          f"{frames}/{total} frames ({100.0 * frames / total:.1f}%) up")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
