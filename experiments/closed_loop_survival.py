@@ -22,18 +22,17 @@ import types
 
 import numpy as np
 
-from egokin import estimate, kinematics
+from egokin import estimate, kinematics, metrics
 from egokin.motion import authors
 from egokin.train.kinpoly_methods import take_inputs
 
 
 def _mpjpe_mm(qpos, gt_qpos) -> float:
+  """`metrics.mpjpe` (the report's E_mpjpe) of two qpos sequences."""
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
   p, _ = kinematics.forward_kinematics(jnp.asarray(qpos, jnp.float32))
   g, _ = kinematics.forward_kinematics(jnp.asarray(gt_qpos, jnp.float32))
-  p = np.asarray(p) - np.asarray(p)[:, :1]
-  g = np.asarray(g) - np.asarray(g)[:, :1]
-  return float(np.mean(np.linalg.norm(p - g, axis=-1)) * 1000.0)
+  return float(metrics.mpjpe(p, g))
 
 
 def main(argv=None) -> int:

@@ -141,7 +141,6 @@ class DynaEnv:
     self.mx = self._sim.mx
     self.observation_size = ac.input_size(kin_cfg)
     self.action_size = ac.ACTION_SIZE
-    self._root_body = int(self.scene.ids.pelvis)
 
   # --- observation ----------------------------------------------------------
 

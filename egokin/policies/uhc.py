@@ -112,7 +112,8 @@ def from_run(run_dir: str) -> UHC:
                                            env.action_size, cfg.ppo)
   info = {"run_dir": os.path.abspath(run_dir),
           "iteration": int(step), "run": cfg.to_dict()}
-  return from_train_state(types.SimpleNamespace(**fields), cfg.ppo, uhc_run.make_env_config(cfg.env),
+  return from_train_state(types.SimpleNamespace(**fields), cfg.ppo,
+                          uhc_run.make_env_config(cfg.env),
                           info={"provenance": json.dumps(info, sort_keys=True)})
 
 
