@@ -63,6 +63,15 @@ def _random_uhc(obs_size, hidden=(16,)):
   return uhc_lib.from_train_state(ts, cfg)
 
 
+def _one_epoch_cfg(**kw) -> kdyna.DynaTrainConfig:
+  """2 envs x 3 steps, one PPO and one supervised epoch, 2 iterations."""
+  return kdyna.DynaTrainConfig(**{
+      **dict(num_envs=2, unroll_length=3, num_minibatches=2, ppo_epochs=1,
+             sl_epochs=1, init_batch=2, init_length=8,
+             value_hidden_sizes=(8,), total_iterations=2,
+             objects=("chair",)), **kw})
+
+
 @pytest.fixture(scope="module")
 def setup():
   lib = synthesize_library(2, seed=4, kinds=("walk", "sit"), min_seconds=2,
@@ -209,11 +218,7 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   policy = kin.make_kinematic_policy(kin_cfg)
   params = policy.init(jax.random.PRNGKey(1))
   sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
-  cfg = kdyna.DynaTrainConfig(num_envs=2, unroll_length=3, num_minibatches=2,
-                              ppo_epochs=1, sl_epochs=1, init_batch=2,
-                              init_length=8, value_hidden_sizes=(8,),
-                              total_iterations=2, checkpoint_every=1,
-                              objects=("chair",))
+  cfg = _one_epoch_cfg(checkpoint_every=1)
   dev = jax.tree.map(jnp.asarray, data)
   step = kdyna.make_train_step(env, policy, cfg, sl_cfg, dev)
   make = lambda: kdyna.make_train_state(jax.random.PRNGKey(0), env, policy,  # noqa: E731
@@ -304,3 +309,41 @@ def test_tiny_cpu_run_learns(setup, tmp_path):
   # the falls change (single iterations spread 15-400): its median falls.
   sl = series["sl/loss"]
   assert np.median(sl[-10:]) < 0.8 * np.median(sl[:10]), series
+
+
+@pytest.mark.slow
+def test_dyna_sweep_member_equals_its_run_alone(setup):
+  """Member 1 of a vmapped 2-member Alg. 2 sweep (other seed, rates and
+  log-std) computes what `make_train_step` of its config computes alone
+  (C MuJoCo backend: the physics callback sees members x envs)."""
+  from egokin.train import sweep_kinpoly as sk
+  _, data, lib2, inputs, kin_cfg, uhc, _ = setup
+  env = dyna.DynaEnv(lib2, inputs, uhc, kin_cfg, dyna.DynaConfig(
+      objects=("chair",), backend="mujoco", max_episode_steps=20))
+  policy = kin.make_kinematic_policy(kin_cfg)
+  params = policy.init(jax.random.PRNGKey(1))
+  sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
+  cfg = _one_epoch_cfg(backend="mujoco", max_episode_steps=20)
+  members = [{"seed": 0, "policy_lr": 1e-5, "sl_lr": 1e-5, "log_std": -3.2},
+             {"seed": 5, "policy_lr": 3e-4, "sl_lr": 1e-3, "log_std": -2.0}]
+  states, metrics = sk.run_dyna_sweep(env, policy, params, cfg, sl_cfg, data,
+                                      members)
+  assert metrics["sl/loss"].shape == (2, 2)
+  alone_cfg = sk.member_config(cfg, members[1])
+  dev = jax.tree.map(jnp.asarray, data)
+  step = kdyna.make_train_step(env, policy, alone_cfg, sl_cfg, dev)
+  ts = kdyna.make_train_state(jax.random.PRNGKey(5), env, policy, params,
+                              alone_cfg)
+  losses = []
+  for _ in range(2):
+    ts, m = step(ts)
+    losses.append(float(m["sl/loss"]))
+  member = jax.tree.map(lambda x: x[1], states.params)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3,
+                                                       atol=1e-5),
+               member, ts.params)
+  np.testing.assert_allclose(metrics["sl/loss"][1], losses, rtol=1e-3)
+  assert not np.allclose(metrics["sl/loss"][0], metrics["sl/loss"][1])
+  with pytest.raises(ValueError, match="num_envs: not sweepable in Alg. 2"):
+    sk.run_dyna_sweep(env, policy, params, cfg, sl_cfg, data,
+                      [{"num_envs": 4}])

@@ -429,3 +429,80 @@ def test_cli(takes, tmp_path, capsys):
   rc = cli.main(["train", "kinpoly", "--data", path, "--out", out,
                  "--set", "bogus=1"])
   assert rc == 2 and "unknown KinSLConfig key" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------
+# Sweeps (egokin.train.sweep_kinpoly): members vmapped on one device.
+
+
+SWEEP_MEMBERS = [{"seed": 0, "learning_rate": 0.002},
+                 {"seed": 3, "learning_rate": 0.0005}]
+
+
+@pytest.mark.slow
+def test_sl_sweep_member_equals_its_run_alone(dataset, cfg, tmp_path):
+  """Member 1 of a vmapped 2-member sweep (other seed and rate) computes
+  what `train_sl` of its config computes alone: params and per-step loss;
+  the held-out metrics are the final params' own."""
+  from egokin.train import sweep_kinpoly as sk
+  steps = 3
+  run_cfg = dataclasses.replace(cfg, steps=steps, log_every=1)
+  data, _ = sl.load_train_test(dataset, run_cfg)
+  states, metrics = sk.run_sl_sweep(data, run_cfg, SWEEP_MEMBERS,
+                                    held_out=data)
+  assert metrics["loss"].shape == (2, steps)
+  alone_cfg = sk.member_config(run_cfg, SWEEP_MEMBERS[1])
+  assert (alone_cfg.seed, alone_cfg.learning_rate) == (3, 0.0005)
+  alone, history = sl.train_sl(dataset, alone_cfg, str(tmp_path / "alone"),
+                               progress_fn=lambda s, m: None)
+  member = jax.tree.map(lambda x: x[1], states.params)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-4,
+                                                       atol=2e-6),
+               member, alone.params)
+  np.testing.assert_allclose(metrics["loss"][1],
+                             [m["loss"] for _, m in history], rtol=1e-4)
+  # Member 0 (seed 0) is another run: its weights differ (the input
+  # statistics, fitted on the same data, do not).
+  other = jax.tree.map(lambda x: x[0], states.params)
+  assert any(not np.allclose(a, b) for a, b in zip(
+      jax.tree.leaves(other), jax.tree.leaves(member)))
+  windows = kd.whole_takes(jax.tree.map(jnp.asarray, data),
+                           run_cfg.eval_length)
+  want = sl.make_evaluate(run_cfg.policy)(alone.params, windows)
+  assert metrics["eval/mpjpe_mm"].shape == (2,)
+  np.testing.assert_allclose(metrics["eval/mpjpe_mm"][1],
+                             float(want["eval/mpjpe_mm"]), rtol=1e-3)
+  rows = sk.summarize_sl(SWEEP_MEMBERS, metrics)
+  np.testing.assert_allclose(rows[1]["final_loss"], metrics["loss"][1, -1],
+                             rtol=1e-6)  # the last fifth of 3 steps: 1
+
+
+def test_sl_sweep_cli_and_bad_names(takes, tmp_path, capsys):
+  from egokin.train import sweep_kinpoly as sk
+  path = str(tmp_path / "data.pkl")
+  _write(takes, path)
+  grid = tmp_path / "grid.json"
+  grid.write_text(json.dumps({"learning_rate": [0.002, 0.0005],
+                              "seed": [3]}))  # 2 members, as above
+  out = tmp_path / "sweep"
+  assert cli.main(["sweep", CPU_CONFIG, "--grid", str(grid), "--env",
+                   "kinpoly-sl", "--dataset", path, "--iterations", "2",
+                   "--out", str(out)]) == 0
+  assert "member 1: learning_rate=0.0005, seed=3" in capsys.readouterr().out
+  rows = json.loads((out / "results.json").read_text())
+  assert [(r["learning_rate"], r["seed"]) for r in rows] == [
+      (0.002, 3), (0.0005, 3)]
+  assert all(np.isfinite(r["final_loss"]) for r in rows)
+  lines = [json.loads(r) for r in
+           (out / "metrics.jsonl").read_text().splitlines()]
+  assert [(r["member"], r["iteration"]) for r in lines] == [
+      (0, 1), (0, 2), (1, 1), (1, 2)]
+  # Same seed: the first loss (before any update) is the same at both rates.
+  assert lines[0]["loss"] == pytest.approx(lines[2]["loss"], rel=1e-5)
+  assert "| member | learning_rate | seed | final_loss |" in (
+      out / "results.md").read_text()
+  with pytest.raises(ValueError, match="batch_size: not sweepable"):
+    sk.run_sl_sweep(None, sl.KinSLConfig(), [{"batch_size": 8}])
+  assert cli.main(["sweep", CPU_CONFIG, "--grid", str(grid), "--env",
+                   "kinpoly-sl"]) == 2
+  assert "needs --dataset" in capsys.readouterr().err

@@ -146,7 +146,7 @@ class DynaTransition:
 
 def gaussian_log_prob(mean, action, log_std: float):
   """Sum over the last axis of log N(action; mean, exp(log_std)^2)."""
-  z = (action - mean) * math.exp(-log_std)
+  z = (action - mean) * jnp.exp(-log_std)
   return jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi), -1)
 
 
@@ -210,7 +210,7 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
   weights = sl_cfg.weights()
   lib = env.library
   step_v = jax.vmap(policy.step, (None, 0, 0))
-  sigma = math.exp(cfg.log_std)
+  sigma = jnp.exp(cfg.log_std)  # traced in a sweep
 
   def value(vp, obs):
     return value_net.apply(vp, obs)[..., 0]

@@ -352,7 +352,7 @@ def compute_batch_loss(policy: kin.KinematicPolicy, params, windows, key,
 
 
 # Fields the update does not read: runs differing only in them share it.
-_RUN_FIELDS = ("steps", "teacher_start", "teacher_end", "teacher_steps",
+RUN_FIELDS = ("steps", "teacher_start", "teacher_end", "teacher_steps",
                "length_start", "length_end", "length_steps",
                "length_quantum", "log_every", "checkpoint_every",
                "keep_checkpoints", "eval_every", "eval_length")
@@ -366,32 +366,60 @@ def make_update(cfg: KinSLConfig) -> Callable:
   fields share one compilation."""
   defaults = KinSLConfig()
   return _make_update(dataclasses.replace(
-      cfg, **{f: getattr(defaults, f) for f in _RUN_FIELDS}))
+      cfg, **{f: getattr(defaults, f) for f in RUN_FIELDS}))
 
 
 @functools.lru_cache(maxsize=8)
 def _make_update(cfg: KinSLConfig) -> Callable:
   policy = kin.make_kinematic_policy(cfg.policy)
+  return jax.jit(functools.partial(sl_update, policy, cfg), static_argnums=3)
+
+
+def sl_update(policy: kin.KinematicPolicy, cfg, state: TrainState,
+              data: kd.KinData, teacher_p, length: int):
+  """One Adam step of Alg. 1, unjitted: `make_update`'s body. `cfg` is a
+  KinSLConfig, or a `TracedSLConfig` whose seed, rates, noise and loss
+  weights are traced arrays (a vmapped sweep's member)."""
   optimizer = make_optimizer(cfg)
-  base = jax.random.PRNGKey(cfg.seed + 1)
+  key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), state.iteration)
+  k_batch, k_roll = jax.random.split(key)
+  windows = kd.sample_windows(k_batch, data, cfg.batch_size, length)
+  grad_fn = jax.value_and_grad(
+      lambda prm: compute_batch_loss(policy, prm, windows, k_roll,
+                                     teacher_p, cfg), has_aux=True)
+  (_, metrics), grads = grad_fn(state.params)
+  updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+  params = optax.apply_updates(state.params, updates)
+  metrics = dict(metrics, **{
+      "train/grad_norm_step": optax.global_norm(grads["step"]),
+      "train/grad_norm_init": optax.global_norm(grads["init"])})
+  return TrainState(state.iteration + 1, params, opt_state), metrics
 
-  def update(state: TrainState, data: kd.KinData, teacher_p, length: int):
-    key = jax.random.fold_in(base, state.iteration)
-    k_batch, k_roll = jax.random.split(key)
-    windows = kd.sample_windows(k_batch, data, cfg.batch_size, length)
-    grad_fn = jax.value_and_grad(
-        lambda prm: compute_batch_loss(policy, prm, windows, k_roll,
-                                       teacher_p, cfg), has_aux=True)
-    (_, metrics), grads = grad_fn(state.params)
-    updates, opt_state = optimizer.update(grads, state.opt_state,
-                                          state.params)
-    params = optax.apply_updates(state.params, updates)
-    metrics = dict(metrics, **{
-        "train/grad_norm_step": optax.global_norm(grads["step"]),
-        "train/grad_norm_init": optax.global_norm(grads["init"])})
-    return TrainState(state.iteration + 1, params, opt_state), metrics
 
-  return jax.jit(update, static_argnums=3)
+# Numeric fields of KinSLConfig that a vmapped sweep may trace.
+SL_SWEEPABLE = ("seed", "learning_rate", "max_grad_norm", "noise_std",
+                *(f"w_{k}" for k in SL_TERMS), "w_init", "w_init_vel")
+
+
+class TracedSLConfig:
+  """A KinSLConfig's values with some (SL_SWEEPABLE) replaced by arrays,
+  possibly traced: what `sl_update` reads, without KinSLConfig's checks
+  (which need Python numbers)."""
+
+  def __init__(self, cfg: KinSLConfig, values: Mapping[str, Any]):
+    bad = sorted(set(values) - set(SL_SWEEPABLE))
+    if bad:
+      raise ValueError(f"{bad}: not sweepable in a supervised run; expected "
+                       f"some of {list(SL_SWEEPABLE)}")
+    self._cfg, self._values = cfg, dict(values)
+
+  def __getattr__(self, name):
+    if name.startswith("_"):
+      raise AttributeError(name)
+    values = self.__dict__["_values"]
+    return values[name] if name in values else getattr(self._cfg, name)
+
+  weights = KinSLConfig.weights
 
 
 # ----------------------------------------------------------------------------

@@ -90,6 +90,11 @@ def check_members(env, members: list[dict]) -> None:
     elif name not in PPO_SWEEPABLE:
       raise ValueError(f"{name}: not sweepable; expected one of "
                        f"{list(PPO_SWEEPABLE)} or env.<float field>")
+  check_same_names(members)
+
+
+def check_same_names(members: list[dict]) -> None:
+  """Raises ValueError unless every member sets the same names."""
   for m in members:
     if set(m) != set(members[0]):
       raise ValueError("every member must set the same names")
@@ -210,18 +215,30 @@ def write_results(out_dir: str, cfg: PPOConfig, grid: dict,
                   members: list[dict], metrics: dict) -> list[dict]:
   """Writes DIR/config.json, grid.json, metrics.jsonl (one row per member
   and iteration, with a `member` column), results.json and results.md."""
+  rows = summarize(members, metrics)
+  write_table(out_dir, cfg.to_dict(), grid, members, metrics, rows,
+              "final_return: mean episode return over the last fifth of the "
+              "iterations (-: no episode ended in them).")
+  return rows
+
+
+def write_table(out_dir: str, config: dict, grid: dict, members: list[dict],
+                metrics: dict, rows: list[dict], note: str) -> None:
+  """A sweep's outputs: DIR/config.json, grid.json, metrics.jsonl (every
+  (M, iterations) metric, one row per member and iteration), results.json
+  and results.md (`rows`, one per member, under `note`)."""
   os.makedirs(out_dir, exist_ok=True)
-  atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
+  atomic_write_json(os.path.join(out_dir, "config.json"), config)
   atomic_write_json(os.path.join(out_dir, "grid.json"), grid)
-  num_iterations = next(iter(metrics.values())).shape[1]
+  series = {k: v for k, v in metrics.items() if np.ndim(v) == 2}
+  num_iterations = next(iter(series.values())).shape[1] if series else 0
   jsonl = []
   for i, m in enumerate(members):
     for it in range(num_iterations):
       row = {"member": i, "iteration": it + 1, **m,
-             **{k: _clean(v[i, it]) for k, v in metrics.items()}}
+             **{k: _clean(v[i, it]) for k, v in series.items()}}
       jsonl.append(json.dumps(row) + "\n")
   atomic_write_text(os.path.join(out_dir, "metrics.jsonl"), "".join(jsonl))
-  rows = summarize(members, metrics)
   atomic_write_json(os.path.join(out_dir, "results.json"),
                     [{k: (_clean(v) if isinstance(v, float) else v)
                       for k, v in r.items()} for r in rows])
@@ -238,7 +255,4 @@ def write_results(out_dir: str, cfg: PPOConfig, grid: dict,
   atomic_write_text(
       os.path.join(out_dir, "results.md"),
       f"# Sweep: {len(rows)} members, {num_iterations} iterations\n\n"
-      "final_return: mean episode return over the last fifth of the "
-      "iterations (-: no episode ended in them).\n\n"
-      + "\n".join(lines) + "\n")
-  return rows
+      f"{note}\n\n" + "\n".join(lines) + "\n")
