@@ -101,6 +101,45 @@ def test_init_copies_params_and_normaliser_into_a_fresh_run(
 
 
 @pytest.mark.timeout(900)
+def test_init_from_a_shipped_controller(trained_run, tmp_path, capsys):
+  """`--init` on an `egokin export uhc` directory: its policy weights and
+  normaliser, the value network as a fresh run of this seed has it."""
+  from egokin.policies import uhc as uhc_lib
+  from egokin.train.loop import train
+  from egokin.train.ppo import make_optimizer, make_train_state
+  shipped = tmp_path / "shipped"
+  uhc_lib.save_uhc(str(shipped), uhc_lib.from_run(str(trained_run)))
+  exported = uhc_lib.load_uhc(str(shipped))
+  cfg = uhc.load_run_config(SMOKE, ["ppo.seed=7", "ppo.total_iterations=1"])
+  env = _smoke_env(cfg)
+  fresh = make_train_state(jax.random.PRNGKey(cfg.ppo.seed), env, cfg.ppo)
+  calls, out = [], tmp_path / "init"
+  train(env, cfg.ppo, str(out), init=str(shipped),
+        progress_fn=lambda i, m: None, train_step=_first_state(calls))
+  ts = calls[0]
+  jax.tree.map(np.testing.assert_array_equal, ts.params["policy"],
+               exported.params)
+  jax.tree.map(np.testing.assert_array_equal, ts.params["value"],
+               fresh.params["value"])
+  assert float(exported.normaliser.count) > 0
+  for k in ("count", "mean", "m2"):
+    np.testing.assert_array_equal(getattr(ts.normaliser, k),
+                                  getattr(exported.normaliser, k))
+  jax.tree.map(np.testing.assert_array_equal, ts.opt_state,
+               make_optimizer(cfg.ppo).init(ts.params))
+  info = json.loads((out / "init.json").read_text())
+  assert info == {"source": str(shipped), "step": 1,
+                  "fields": ["params/policy", "normaliser"]}
+  assert "value network fresh" in capsys.readouterr().out
+  # Other network sizes: the error names the file and both shapes.
+  small = uhc.load_run_config(SMOKE, ["ppo.policy_hidden_sizes=32,32"])
+  with pytest.raises(ValueError) as e:
+    uhc.run(small, str(tmp_path / "small"), init=str(shipped))
+  assert str(shipped / "uhc.npz") in str(e.value)
+  assert "params/policy" in str(e.value) and "[32, 32]" in str(e.value)
+
+
+@pytest.mark.timeout(900)
 def test_init_with_other_network_sizes_names_the_parameter(trained_run,
                                                             tmp_path):
   cfg = uhc.load_run_config(SMOKE, ["ppo.policy_hidden_sizes=32,32"])

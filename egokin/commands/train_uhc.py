@@ -31,5 +31,7 @@ def add_parser(train_sub) -> None:
                      help="start a fresh run (iteration 0; optimiser, "
                      "sampler and RNG from this config) from the policy / "
                      "value params and observation normaliser of the newest "
-                     "checkpoint in DIR")
+                     "checkpoint in DIR, or from a shipped controller "
+                     "(`egokin export uhc`, e.g. assets/uhc: its policy "
+                     "and normaliser, a fresh value network)")
   p.set_defaults(func=_train)

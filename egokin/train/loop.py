@@ -16,6 +16,7 @@ import warnings
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from egokin.io import atomic_write_json
@@ -76,17 +77,49 @@ def check_start(resume, init) -> None:
 
 
 def _warm_start(fresh: TrainState, cfg: PPOConfig, init: str):
-  """(state, step): `fresh` with the policy / value params and observation
-  normaliser of the newest checkpoint in `init` (restored into `fresh`'s
-  own fields, so the shapes must match) and its optimiser state initialised
-  anew for them; iteration, sampler, env states and RNG stay `fresh`'s."""
+  """(state, step, fields): `fresh` with the policy / value params and
+  observation normaliser of the newest checkpoint in `init` (restored into
+  `fresh`'s own fields, so the shapes must match) and its optimiser state
+  initialised anew for them; iteration, sampler, env states and RNG stay
+  `fresh`'s. `init` may also be a shipped controller (`egokin export uhc`:
+  uhc.json + uhc.npz): its policy weights and normaliser, a fresh value
+  network."""
+  if os.path.isfile(os.path.join(init, "uhc.json")):
+    return _warm_start_from_export(fresh, cfg, init)
   restored = restore_latest_fields(
       init, {k: getattr(fresh, k) for k in INIT_FIELDS})
   if restored is None:
     raise FileNotFoundError(f"no checkpoint to initialise from in {init}")
   fields, step = restored
   return fresh.replace(**fields, opt_state=make_optimizer(cfg).init(
-      fields["params"])), step
+      fields["params"])), step, list(INIT_FIELDS)
+
+
+def _warm_start_from_export(fresh: TrainState, cfg: PPOConfig, init: str):
+  from egokin.policies.uhc import load_uhc  # pylint: disable=import-outside-toplevel
+  shipped = load_uhc(init)
+  where = os.path.join(init, "uhc.npz")
+  want = {"params/policy": jax.tree.map(np.shape, fresh.params["policy"]),
+          "normaliser/mean": np.shape(fresh.normaliser.mean)}
+  got = {"params/policy": jax.tree.map(np.shape, shipped.params),
+         "normaliser/mean": np.shape(shipped.normaliser.mean)}
+  for key, shape in want.items():
+    if got[key] != shape:
+      raise ValueError(f"{where}: {key} has shapes {got[key]}, this run "
+                       f"expects {shape} (ppo.policy_hidden_sizes "
+                       f"{list(cfg.policy_hidden_sizes)}, the env's "
+                       f"observation size); the controller has "
+                       f"{list(shipped.hidden_sizes)}")
+  cast = lambda new, old: jnp.asarray(new, old.dtype)  # noqa: E731
+  params = {**fresh.params,
+            "policy": jax.tree.map(cast, shipped.params,
+                                   fresh.params["policy"])}
+  normaliser = jax.tree.map(cast, shipped.normaliser, fresh.normaliser)
+  step = int(shipped.provenance.get("iteration") or json.loads(
+      shipped.provenance.get("provenance", "{}")).get("iteration", 0))
+  return fresh.replace(params=params, normaliser=normaliser,
+                       opt_state=make_optimizer(cfg).init(params)), step, \
+      ["params/policy", "normaliser"]
 
 
 def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
@@ -106,7 +139,8 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
           f"choose another out_dir")
     step = None
     if init:
-      fresh, step = _warm_start(fresh, cfg, str(init))
+      fresh, step, fields = _warm_start(fresh, cfg, str(init))
+      step = (step, fields)
     return jax.device_put(fresh, device), step
   source = out_dir if resume is True else str(resume)
   restored = restore_latest(source, fresh, env)
@@ -121,15 +155,18 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
   return jax.device_put(ts, device), None
 
 
-def _record_init(out_dir: str, init: str, step: int, progress_fn) -> None:
+def _record_init(out_dir: str, init: str, step_fields, progress_fn) -> None:
   """out_dir/init.json ({source, step, fields}) and one progress line."""
+  step, fields = step_fields
   source = os.path.abspath(init)
   atomic_write_json(os.path.join(out_dir, INIT_FILE),
-                    {"source": source, "step": step,
-                     "fields": list(INIT_FIELDS)})
+                    {"source": source, "step": step, "fields": fields})
   note = getattr(progress_fn, "note", print)
-  note(f"init: policy / value params and observation normaliser from "
-       f"{source} (ckpt_{step}); iteration, optimiser, sampler and RNG fresh")
+  what = ("policy / value params and observation normaliser"
+          if fields == list(INIT_FIELDS) else
+          "policy params and observation normaliser (value network fresh)")
+  note(f"init: {what} from {source} (ckpt_{step}); iteration, optimiser, "
+       f"sampler and RNG fresh")
 
 
 def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
