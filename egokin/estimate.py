@@ -132,12 +132,26 @@ _feature_terms = jax.jit(fast.feature_terms)
 _recurrent_terms = jax.jit(fast.recurrent_terms)
 
 
+def padded_length(n: int, minimum: int = 64) -> int:
+  """The per-frame call's input length for a take of n frames: the next
+  power of two >= n (at least `minimum`), so takes of similar lengths share
+  one compilation instead of compiling one per length."""
+  return max(minimum, 1 << max(int(n) - 1, 0).bit_length())
+
+
 def device_inputs(models: Models, inputs: Mapping[str, Any]
                   ) -> dict[str, jnp.ndarray]:
   """A take's inputs on the device for the per-frame call, with the
   features' precomputed share of pi_step (`fast.feature_terms`, one matrix
-  product for the whole take) when the policy reads features."""
-  dev = {k: jnp.asarray(v) for k, v in inputs.items()
+  product for the whole take) when the policy reads features. Frames are
+  padded (the last one repeated) to `padded_length`; the loop reads only
+  the take's own."""
+  def pad(x):
+    x = np.asarray(x)
+    extra = padded_length(x.shape[0]) - x.shape[0]
+    return jnp.asarray(np.concatenate([x, np.repeat(x[-1:], extra, 0)])
+                       if extra else x)
+  dev = {k: pad(v) for k, v in inputs.items()
          if k not in ("cam_pose_prev", FEATURE_TERMS)}
   p_step = _packed(models)[0]
   if "w_phi" in p_step:

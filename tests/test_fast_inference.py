@@ -62,3 +62,31 @@ def test_bench_estimate_reports_each_part_of_a_frame():
   for k, v in r["calls_ms"].items():
     assert np.isfinite(v) and v > 0.0, (k, v)
   assert r["cpu_pipeline_fps"] > 0 and r["pipeline_over_physics"] > 0
+
+
+def test_estimate_pads_takes_to_shared_lengths():
+  """Takes of different lengths share the per-frame call's compilation
+  (inputs padded to a power of two) and the padding is never read: a
+  take's first frames estimate alike as a take of their own."""
+  from egokin import estimate
+  from egokin.model import build_scene
+  from egokin.motion import synthesize_library
+  assert [estimate.padded_length(n) for n in (1, 2, 64, 65, 300, 513)] == [
+      64, 64, 64, 128, 512, 1024]
+  models = bench_estimate.default_models(
+      overrides=("step_gru=16", "step_mlp=8", "init_gru=8", "init_mlp=8"))
+  lib = synthesize_library(1, seed=2, kinds=("sit",), min_seconds=2.5,
+                           max_seconds=2.5)
+  inputs = bench_estimate.take_inputs(lib, 0, models.kin_cfg.feature_dim)
+  scene = build_scene(["chair"])
+  q0 = np.asarray(lib.qpos[0, 0], np.float64)
+  run = lambda n: estimate.estimate_take(  # noqa: E731
+      models, {k: v[:n] for k, v in inputs.items()}, qpos0=q0, scene=scene)
+  short = run(8)
+  jitted = estimate._step_fn(models)  # pylint: disable=protected-access
+  compiled = jitted._cache_size()  # pylint: disable=protected-access
+  longer = run(20)  # the same bucket (64): no new compilation
+  assert jitted._cache_size() == compiled  # pylint: disable=protected-access
+  np.testing.assert_allclose(longer["qpos"][:8], short["qpos"], atol=1e-6)
+  np.testing.assert_allclose(longer["target"][:8], short["target"],
+                             atol=1e-6)

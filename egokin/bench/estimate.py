@@ -161,8 +161,7 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
   n = inputs["cam_pose"].shape[0]
   scene = build_scene(["chair"])
   q0 = np.asarray(lib.qpos[0, 0], np.float64)
-  estimate.estimate_take(models, {k: v[:3] for k, v in inputs.items()},
-                         qpos0=q0, scene=scene)  # compile
+  estimate.estimate_take(models, inputs, qpos0=q0, scene=scene)  # compile
   pipe, serial, bare = [], [], []
   for _ in range(repeats):  # interleaved, so that load changes hit all three
     t0 = time.perf_counter()
