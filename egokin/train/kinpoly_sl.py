@@ -318,6 +318,15 @@ def make_train_state(policy: kin.KinematicPolicy, cfg: KinSLConfig,
                     make_optimizer(cfg).init(params))
 
 
+def initial_train_state(policy: kin.KinematicPolicy, cfg: KinSLConfig,
+                        input_stats) -> TrainState:
+  """A run's first state: its seed's init with `input_stats`
+  (`fit_input_stats` of the training data) set, Adam at zero."""
+  params = kin.set_input_stats(policy.init(jax.random.PRNGKey(cfg.seed)),
+                               *input_stats)
+  return make_train_state(policy, cfg, params)
+
+
 def compute_batch_loss(policy: kin.KinematicPolicy, params, windows, key,
                        teacher_p, cfg: KinSLConfig):
   """Loss of one batch of windows: Eq. 2 + w_init * init loss.
@@ -358,15 +367,21 @@ RUN_FIELDS = ("steps", "teacher_start", "teacher_end", "teacher_steps",
                "keep_checkpoints", "eval_every", "eval_length")
 
 
+def update_config(cfg: KinSLConfig) -> KinSLConfig:
+  """`cfg` with the fields the update does not read (RUN_FIELDS) at their
+  defaults: the key under which runs share one compiled update."""
+  defaults = KinSLConfig()
+  return dataclasses.replace(
+      cfg, **{f: getattr(defaults, f) for f in RUN_FIELDS})
+
+
 def make_update(cfg: KinSLConfig) -> Callable:
   """Jitted `update(state, data, teacher_p, length) -> (state, metrics)`:
   one Adam step on a fresh batch of `length`-frame windows (static), drawn
   with the key fold_in(seed, iteration), scheduled-sampling probability
   `teacher_p` (traced). Runs whose configs differ only in schedule / run
   fields share one compilation."""
-  defaults = KinSLConfig()
-  return _make_update(dataclasses.replace(
-      cfg, **{f: getattr(defaults, f) for f in RUN_FIELDS}))
+  return _make_update(update_config(cfg))
 
 
 @functools.lru_cache(maxsize=8)
@@ -540,17 +555,16 @@ def load_train_test(dataset, cfg: KinSLConfig
 def _initial_state(policy, cfg, data, out_dir, resume, ckpt) -> TrainState:
   # Committed to one device, as restored arrays are, so both compile alike.
   device = jax.local_devices()[0]
-  fresh = make_train_state(policy, cfg)
   if resume is None or resume is False:
     if ckpt.latest_step() is not None:
       raise FileExistsError(
           f"{out_dir} already holds checkpoints (latest ckpt_"
           f"{ckpt.latest_step()}); pass resume to continue or choose another "
           "out_dir")
-    params = kin.set_input_stats(fresh.params, *fit_input_stats(policy, data))
-    return jax.device_put(make_train_state(policy, cfg, params), device)
+    return jax.device_put(initial_train_state(
+        policy, cfg, fit_input_stats(policy, data)), device)
   source = out_dir if resume is True else os.fspath(resume)
-  restored = restore_latest(source, fresh)
+  restored = restore_latest(source, make_train_state(policy, cfg))
   if restored is None:
     raise FileNotFoundError(f"{source}: no checkpoint to resume from")
   state, saved = restored

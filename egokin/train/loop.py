@@ -77,7 +77,7 @@ def check_start(resume, init) -> None:
 
 
 def _warm_start(fresh: TrainState, cfg: PPOConfig, init: str):
-  """(state, step, fields): `fresh` with the policy / value params and
+  """(state, (step, fields)): `fresh` with the policy / value params and
   observation normaliser of the newest checkpoint in `init` (restored into
   `fresh`'s own fields, so the shapes must match) and its optimiser state
   initialised anew for them; iteration, sampler, env states and RNG stay
@@ -92,7 +92,7 @@ def _warm_start(fresh: TrainState, cfg: PPOConfig, init: str):
     raise FileNotFoundError(f"no checkpoint to initialise from in {init}")
   fields, step = restored
   return fresh.replace(**fields, opt_state=make_optimizer(cfg).init(
-      fields["params"])), step, list(INIT_FIELDS)
+      fields["params"])), (step, list(INIT_FIELDS))
 
 
 def _warm_start_from_export(fresh: TrainState, cfg: PPOConfig, init: str):
@@ -118,13 +118,13 @@ def _warm_start_from_export(fresh: TrainState, cfg: PPOConfig, init: str):
   step = int(shipped.provenance.get("iteration") or json.loads(
       shipped.provenance.get("provenance", "{}")).get("iteration", 0))
   return fresh.replace(params=params, normaliser=normaliser,
-                       opt_state=make_optimizer(cfg).init(params)), step, \
-      ["params/policy", "normaliser"]
+                       opt_state=make_optimizer(cfg).init(params)), \
+      (step, ["params/policy", "normaliser"])
 
 
 def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
                    init=None):
-  """(state, the init checkpoint's step or None)."""
+  """(state, (the init checkpoint's step, the fields copied) or None)."""
   # Fresh and restored states are both committed to one device: orbax
   # restores committed arrays, and jit compiles committed and uncommitted
   # inputs separately.
@@ -137,11 +137,10 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
           f"{out_dir} already holds checkpoints (latest ckpt_"
           f"{ckpt.latest_step()}); pass resume=True to continue from them or "
           f"choose another out_dir")
-    step = None
+    copied = None
     if init:
-      fresh, step, fields = _warm_start(fresh, cfg, str(init))
-      step = (step, fields)
-    return jax.device_put(fresh, device), step
+      fresh, copied = _warm_start(fresh, cfg, str(init))
+    return jax.device_put(fresh, device), copied
   source = out_dir if resume is True else str(resume)
   restored = restore_latest(source, fresh, env)
   if restored is None:
@@ -155,9 +154,10 @@ def _initial_state(env, cfg, out_dir: str, resume, ckpt, make_state=None,
   return jax.device_put(ts, device), None
 
 
-def _record_init(out_dir: str, init: str, step_fields, progress_fn) -> None:
-  """out_dir/init.json ({source, step, fields}) and one progress line."""
-  step, fields = step_fields
+def _record_init(out_dir: str, init: str, copied, progress_fn) -> None:
+  """out_dir/init.json ({source, step, fields}) and one progress line;
+  `copied`: `_warm_start`'s (step, fields)."""
+  step, fields = copied
   source = os.path.abspath(init)
   atomic_write_json(os.path.join(out_dir, INIT_FILE),
                     {"source": source, "step": step, "fields": fields})
@@ -217,8 +217,8 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
   ckpt = Checkpointer(out_dir, cfg.keep_checkpoints, env)
   own_progress = progress_fn is None
   try:
-    ts, init_step = _initial_state(env, cfg, out_dir, resume, ckpt,
-                                   make_state, init)
+    ts, copied = _initial_state(env, cfg, out_dir, resume, ckpt,
+                                make_state, init)
     atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
     step = train_step if train_step is not None else make_train_step(env, cfg)
     evaluate = make_eval(env, cfg) if cfg.eval_every else None
@@ -226,8 +226,8 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
     if own_progress:
       progress_fn = DefaultProgress(out_dir, cfg.total_iterations,
                                     int(ts.iteration))
-    if init_step is not None:
-      _record_init(out_dir, str(init), init_step, progress_fn)
+    if copied is not None:
+      _record_init(out_dir, str(init), copied, progress_fn)
     history = []
     with StopRequest() as stop:
       t_last = time.perf_counter()

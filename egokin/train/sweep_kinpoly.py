@@ -35,7 +35,7 @@ import numpy as np
 from egokin.policies import kinematic as kin
 from egokin.train import kinpoly_data as kd
 from egokin.train import kinpoly_dyna, kinpoly_sl
-from egokin.train.sweep import check_same_names
+from egokin.train.sweep import check_same_names, final_return
 
 DYNA_SWEEPABLE = ("seed", "policy_lr", "value_lr", "sl_lr", "clip_eps",
                   "log_std", "sl_weight", "max_grad_norm")
@@ -91,13 +91,8 @@ def sl_initial_states(policy, cfg: kinpoly_sl.KinSLConfig, data: kd.KinData,
   """The members' fresh states, stacked: each as `train_sl` starts one
   (its seed's init, the input statistics of `data`, Adam at zero)."""
   stats = kinpoly_sl.fit_input_stats(policy, data)
-  states = []
-  for m in members:
-    c = member_config(cfg, m)
-    params = kin.set_input_stats(kinpoly_sl.make_train_state(policy, c).params,
-                                 *stats)
-    states.append(kinpoly_sl.make_train_state(policy, c, params))
-  return _stack(states)
+  return _stack([kinpoly_sl.initial_train_state(
+      policy, member_config(cfg, m), stats) for m in members])
 
 
 def make_sl_segment(cfg: kinpoly_sl.KinSLConfig) -> Callable:
@@ -105,9 +100,7 @@ def make_sl_segment(cfg: kinpoly_sl.KinSLConfig) -> Callable:
   metrics (M, n)): n = len(teacher_ps) updates of every member at one
   window length (static). Sweeps whose configs differ only in schedule /
   run fields share it."""
-  defaults = kinpoly_sl.KinSLConfig()
-  return _make_sl_segment(dataclasses.replace(cfg, **{
-      f: getattr(defaults, f) for f in kinpoly_sl.RUN_FIELDS}))
+  return _make_sl_segment(kinpoly_sl.update_config(cfg))
 
 
 @functools.lru_cache(maxsize=4)
@@ -205,7 +198,6 @@ def run_dyna_sweep(env, policy, params, cfg, sl_cfg, data: kd.KinData,
 
 def _tail_mean(x: np.ndarray) -> float:
   """Mean over the last fifth (at least 1) of finite values; NaN if none."""
-  from egokin.train.sweep import final_return  # pylint: disable=import-outside-toplevel
   return final_return(np.asarray(x, np.float64))
 
 
