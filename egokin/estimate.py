@@ -13,12 +13,14 @@ pose o_t, action one-hot; `egokin.policies.agent_centric`'s inputs, (T, ...)):
       q_{t+1} = 15 physics steps at 450 Hz
 
 Two backends with the same jitted policy functions:
-* `estimate_take(..., backend="mujoco")`: one take on C MuJoCo (CPU).
-* `estimate_batch(...)`: many takes at once on MJX (`DynaEnv.reset_to` +
-  `lax.scan` of vmapped steps).
-Both return the simulated poses q_{0:T}, the kinematic targets and the
-object trajectories; `estimate_video` runs the whole chain from a video file
-(flow -> features -> inputs -> estimation).
+* `estimate_take(models, inputs)`: one take on C MuJoCo (CPU); it also
+  returns the controls it applied, which `replay` re-simulates without the
+  policy (the bare physics of the same frames).
+* `make_batch_estimator(env, models, T)`: many takes at once on MJX
+  (`DynaEnv.reset_to` + `lax.scan` of vmapped steps).
+Both return the simulated poses q_{0:T} and the kinematic targets;
+`estimate_take` the object trajectory too. `estimate_video` runs the whole
+chain from a video file (flow -> features -> inputs -> estimation).
 
 Falls. The loop has no reset (the paper's inference), so a humanoid that
 loses balance lies on the floor for the rest of the take. Both backends say
@@ -33,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -226,7 +229,8 @@ def initial_pose(models: Models, inputs: Mapping[str, np.ndarray]):
 def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
                   qpos0: np.ndarray | None = None, scene=None,
                   progress: bool = False,
-                  overlap: bool = True) -> dict[str, np.ndarray]:
+                  overlap: bool = True,
+                  timings: dict | None = None) -> dict[str, np.ndarray]:
   """One take on C MuJoCo: see the module docstring.
 
   Args:
@@ -240,11 +244,18 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     overlap: compute the GRU's recurrent product of the next frame while
       the physics runs (default); False waits for it first (the same
       numbers; `egokin bench estimate` times both).
+    timings: a dict to add the loop's seconds to, split into "policy" (the
+      per-frame jitted call and its transfers) and "physics" (the 15 C
+      MuJoCo substeps); `egokin bench estimate` reports the split.
   Returns:
     {"qpos": (T, 76) simulated, "target": (T, 76) kinematic targets (row 0
     = qpos0), "obj_pose": (T, 7) the main object's simulated pose (zeros
-    without one), "object": name or "", "head_height": (T,) the simulated
-    head's height, "fell": bool, "fall_frame": int or None (module doc)}.
+    without one), "object": name or "", "ctrl": (T - 1, 69) and "wrench":
+    (T - 1, 6) the controls each frame applied (PD targets, root residual
+    force in the heading frame: replayed from qpos0 through
+    `physics.mujoco_policy_step` they give `qpos` again), "head_height": (T,)
+    the simulated head's height, "fell": bool, "fall_frame": int or None
+    (module doc)}.
   """
   inputs = {k: np.asarray(v) for k, v in inputs.items()}
   n = int(np.asarray(inputs["cam_pose"]).shape[0])
@@ -252,19 +263,16 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   if scene is None:
     scene = build_scene([] if name is None else [name])
   m = scene.model
-  d = mujoco.MjData(m)
   if qpos0 is None:
     qpos0, _ = initial_pose(models, inputs)
-  d.qpos[:C.NQ] = qpos0
-  pose0 = np.asarray(inputs["obj_pose"][0], np.float64)
-  _place_object(m, d, scene, name, pose0)
-  d.ctrl[:] = qpos0[7:]
-  mujoco.mj_forward(m, d)
+  d = _start(scene, name, qpos0, inputs)
   step, packed = _step_fn(models), _packed(models)
   carry = models.policy.initial_carry(models.params)
   qpos = np.zeros((n, C.NQ))
   target = np.zeros((n, C.NQ))
   obj = np.zeros((n, 7))
+  ctrl = np.zeros((n - 1, C.NU))
+  wrench = np.zeros((n - 1, 6))
   qpos[0], target[0] = d.qpos[:C.NQ], qpos0
   obj[0] = _object_pose(m, d, scene, name)
   root = int(scene.ids.pelvis)
@@ -274,7 +282,9 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     frames = tqdm(frames, desc="estimate", unit="frame")
   dev_inputs = device_inputs(models, inputs)
   gh = _recurrent_terms(packed[0], carry)
+  t_policy = t_physics = 0.0
   for t in frames:
+    t0 = time.perf_counter()
     qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
     carry, out = step(packed, carry, gh, qv, dev_inputs, t)
     out = np.asarray(out, np.float64)
@@ -284,18 +294,53 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     if not overlap:
       gh.block_until_ready()
     tgt = out[C.NU + 6:]
-    physics.mujoco_policy_step(m, d, out[:C.NU], out[C.NU:C.NU + 6],
-                               root_body=root)
+    ctrl[t], wrench[t] = out[:C.NU], out[C.NU:C.NU + 6]
+    t1 = time.perf_counter()
+    physics.mujoco_policy_step(m, d, ctrl[t], wrench[t], root_body=root)
+    t_policy, t_physics = t_policy + t1 - t0, t_physics + time.perf_counter() - t1
     if not np.all(np.isfinite(d.qpos)):
       raise FloatingPointError(f"estimate_take: the simulation diverged at "
                                f"frame {t + 1}")
     qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], tgt
     obj[t + 1] = _object_pose(m, d, scene, name)
+  if timings is not None:
+    timings["policy"] = timings.get("policy", 0.0) + t_policy
+    timings["physics"] = timings.get("physics", 0.0) + t_physics
   head_z = head_heights(qpos)
   fall = first_fall(head_z)
   return {"qpos": qpos, "target": target, "obj_pose": obj,
-          "object": name or "", "head_height": head_z,
+          "object": name or "", "ctrl": ctrl, "wrench": wrench,
+          "head_height": head_z,
           "fell": fall is not None, "fall_frame": fall}
+
+
+def _start(scene, name: str | None, qpos0: np.ndarray, inputs) -> mujoco.MjData:
+  """The loop's first state: qpos0, the object at its frame-0 pose, the PD
+  targets at qpos0's joints."""
+  m = scene.model
+  d = mujoco.MjData(m)
+  d.qpos[:C.NQ] = qpos0
+  _place_object(m, d, scene, name, np.asarray(inputs["obj_pose"][0], np.float64))
+  d.ctrl[:] = qpos0[7:]
+  mujoco.mj_forward(m, d)
+  return d
+
+
+def replay(scene, inputs: Mapping[str, np.ndarray], qpos0: np.ndarray,
+           ctrl: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+  """The physics of an `estimate_take` result alone: its controls ("ctrl",
+  "wrench") replayed on C MuJoCo from the same first state (qpos0 and the
+  take's object pose), no policy. Returns qpos (T, 76), `estimate_take`'s
+  own when given its result's controls (C MuJoCo is deterministic); the bare
+  physics `egokin bench estimate` times against the pipeline."""
+  d = _start(scene, main_object(inputs), np.asarray(qpos0, np.float64), inputs)
+  root = int(scene.ids.pelvis)
+  qpos = np.zeros((len(ctrl) + 1, C.NQ))
+  qpos[0] = d.qpos[:C.NQ]
+  for t, (c, w) in enumerate(zip(ctrl, wrench)):
+    physics.mujoco_policy_step(scene.model, d, c, w, root_body=root)
+    qpos[t + 1] = d.qpos[:C.NQ]
+  return qpos
 
 
 def _object_pose(m, d, scene, name) -> np.ndarray:

@@ -62,6 +62,11 @@ def test_bench_estimate_reports_each_part_of_a_frame():
   for k, v in r["calls_ms"].items():
     assert np.isfinite(v) and v > 0.0, (k, v)
   assert r["cpu_pipeline_fps"] > 0 and r["pipeline_over_physics"] > 0
+  # The loop's split is a part of the timed loop (one repeat: its time).
+  split = r["loop_policy_ms_per_frame"] + r["loop_physics_ms_per_frame"]
+  assert 0 < r["loop_policy_ms_per_frame"] and 0 < r["loop_physics_ms_per_frame"]
+  assert split <= 1e3 / r["cpu_pipeline_fps"] * (1 + 1e-9)
+  assert r["bare_physics_ms_per_frame"] > 0 and r["cpu_held_pose_physics_fps"] > 0
 
 
 def test_estimate_pads_takes_to_shared_lengths():
@@ -90,3 +95,9 @@ def test_estimate_pads_takes_to_shared_lengths():
   np.testing.assert_allclose(longer["qpos"][:8], short["qpos"], atol=1e-6)
   np.testing.assert_allclose(longer["target"][:8], short["target"],
                              atol=1e-6)
+  # The controls it applied, replayed without the policy, are its physics:
+  # the same poses, bit for bit (C MuJoCo is deterministic).
+  assert longer["ctrl"].shape == (19, 69) and longer["wrench"].shape == (19, 6)
+  again = estimate.replay(scene, {k: v[:20] for k, v in inputs.items()}, q0,
+                          longer["ctrl"], longer["wrench"])
+  np.testing.assert_array_equal(again, longer["qpos"])

@@ -3,8 +3,12 @@
 Times the test-time loop of `egokin.estimate.estimate_take` (per frame: T_AC,
 the per-step GRU + MLP, T_finite, the UHC MLP, one jitted call; then 15 C
 MuJoCo physics steps at 450 Hz) against the bare physics of the same frames
-(the same 15 substeps per frame with the PD targets held), in the same
-process, after compilation. Speed does not depend on the weights, so the
+(`estimate.replay`: the controls the loop applied, replayed from the same
+first state without the policy), in the same process, after compilation.
+The loop's own split (`estimate_take(timings=...)`: the policy call and its
+transfers, the physics inside the loop) says where a frame's time goes, and
+a held-pose row (15 substeps per frame with the first pose's PD targets
+held, the reference of the figures before 2026-12-20) stays for comparison. Speed does not depend on the weights, so the
 networks are the FACTS sizes at their initial values unless trained runs
 are given (`--kinpoly`, `--uhc`).
 
@@ -72,8 +76,18 @@ def take_inputs(lib, clip: int, feature_dim: int, seed: int = 0) -> dict:
           "action": one_hot}
 
 
+def replay_physics(scene, inputs: dict, qpos0: np.ndarray, result: dict
+                   ) -> float:
+  """Seconds of `estimate.replay` of an `estimate_take` result: the same
+  frames' physics without the policy."""
+  t0 = time.perf_counter()
+  estimate.replay(scene, inputs, qpos0, result["ctrl"], result["wrench"])
+  return time.perf_counter() - t0
+
+
 def bare_physics(scene, qpos: np.ndarray, frames: int) -> float:
-  """Seconds for `frames` policy steps of C MuJoCo physics alone."""
+  """Seconds for `frames` policy steps of C MuJoCo physics alone, the PD
+  targets held at `qpos`'s joints (no object placed)."""
   m = scene.model
   d = mujoco.MjData(m)
   d.qpos[:C.NQ] = qpos
@@ -162,18 +176,21 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
   scene = build_scene(["chair"])
   q0 = np.asarray(lib.qpos[0, 0], np.float64)
   estimate.estimate_take(models, inputs, qpos0=q0, scene=scene)  # compile
-  pipe, serial, bare = [], [], []
-  for _ in range(repeats):  # interleaved, so that load changes hit all three
+  pipe, serial, bare, held, split = [], [], [], [], {}
+  for _ in range(repeats):  # interleaved, so that load changes hit them all
     t0 = time.perf_counter()
-    estimate.estimate_take(models, inputs, qpos0=q0, scene=scene)
+    res = estimate.estimate_take(models, inputs, qpos0=q0, scene=scene,
+                                 timings=split)
     pipe.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     estimate.estimate_take(models, inputs, qpos0=q0, scene=scene,
                            overlap=False)
     serial.append(time.perf_counter() - t0)
-    bare.append(bare_physics(scene, q0, n - 1))
+    bare.append(replay_physics(scene, inputs, q0, res))
+    held.append(bare_physics(scene, q0, n - 1))
   t_pipe, t_bare = float(np.median(pipe)), float(np.median(bare))
   t_serial = float(np.median(serial))
+  per_frame = 1e3 / (repeats * (n - 1))  # ms per frame of the timed loops
   out = {"machine": f"{platform.machine()} {jax.devices()[0].device_kind}",
          "date": time.strftime("%Y-%m-%d"), "frames": n - 1,
          "models": models.source,
@@ -181,7 +198,11 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
          "cpu_bare_physics_fps": (n - 1) / t_bare,
          "pipeline_over_physics": t_pipe / t_bare,
          "cpu_pipeline_fps_no_overlap": (n - 1) / t_serial,
-         "no_overlap_over_physics": t_serial / t_bare}
+         "no_overlap_over_physics": t_serial / t_bare,
+         "loop_policy_ms_per_frame": split["policy"] * per_frame,
+         "loop_physics_ms_per_frame": split["physics"] * per_frame,
+         "bare_physics_ms_per_frame": 1e3 * t_bare / (n - 1),
+         "cpu_held_pose_physics_fps": (n - 1) / float(np.median(held))}
   if calls:
     out["calls_ms"] = call_times(models, inputs, q0, calls)
   if batch:

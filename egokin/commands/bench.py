@@ -109,6 +109,10 @@ def _estimate(args) -> int:
         f"(without the recurrent overlap: "
         f"{r['cpu_pipeline_fps_no_overlap']:.0f} frames/s, "
         f"{r['no_overlap_over_physics']:.2f})")
+  print(f"per frame inside the loop: policy call {r['loop_policy_ms_per_frame']:.2f} "
+        f"ms, physics {r['loop_physics_ms_per_frame']:.2f} ms; the same "
+        f"physics replayed alone {r['bare_physics_ms_per_frame']:.2f} ms "
+        f"(held pose: {r['cpu_held_pose_physics_fps']:.0f} frames/s)")
   if "calls_ms" in r:
     print("ms per jitted call: " + ", ".join(
         f"{k} {v:.3f}" for k, v in r["calls_ms"].items()))
