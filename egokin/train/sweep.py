@@ -138,13 +138,14 @@ class _TracedStdNetworks(PPONetworks):
 # The vmapped run -------------------------------------------------------------
 
 
-def stack_members(members: list[dict]) -> dict[str, jnp.ndarray]:
-  out = {}
-  for name in members[0]:
-    values = [m[name] for m in members]
-    dtype = jnp.uint32 if name == "seed" else jnp.float32
-    out[name] = jnp.asarray(values, dtype)
-  return out
+def stack_members(members: list[dict], seed_dtype=jnp.uint32
+                  ) -> dict[str, jnp.ndarray]:
+  """{name: (M,) array} of M members' {name: value}: float32, the seed
+  `seed_dtype` (uint32 for PPO's PRNG keys; the kinematic-policy sweeps
+  pass int32)."""
+  return {name: jnp.asarray([m[name] for m in members],
+                            seed_dtype if name == "seed" else jnp.float32)
+          for name in members[0]}
 
 
 def make_sweep_train(env, cfg: PPOConfig, num_iterations: int):

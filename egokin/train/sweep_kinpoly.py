@@ -35,6 +35,7 @@ import numpy as np
 from egokin.policies import kinematic as kin
 from egokin.train import kinpoly_data as kd
 from egokin.train import kinpoly_dyna, kinpoly_sl
+from egokin.train import sweep
 from egokin.train.sweep import check_same_names, final_return
 
 DYNA_SWEEPABLE = ("seed", "policy_lr", "value_lr", "sl_lr", "clip_eps",
@@ -57,12 +58,6 @@ def member_config(cfg, member: dict):
   """The config (KinSLConfig or DynaTrainConfig) member `member` runs."""
   return dataclasses.replace(cfg, **{
       k: (int(v) if k == "seed" else float(v)) for k, v in member.items()})
-
-
-def stack_members(members: list[dict]) -> dict[str, jnp.ndarray]:
-  return {k: jnp.asarray([m[k] for m in members],
-                         jnp.int32 if k == "seed" else jnp.float32)
-          for k in members[0]}
 
 
 def _stack(trees):
@@ -129,7 +124,7 @@ def run_sl_sweep(data: kd.KinData, cfg: kinpoly_sl.KinSLConfig,
   steps = cfg.steps if steps is None else steps
   policy = kin.make_kinematic_policy(cfg.policy)
   states = sl_initial_states(policy, cfg, data, members)
-  hp = stack_members(members)
+  hp = sweep.stack_members(members, jnp.int32)
   device_data = jax.tree.map(jnp.asarray, data)
   segment = make_sl_segment(cfg)
   parts, done = [], 0
@@ -188,7 +183,7 @@ def run_dyna_sweep(env, policy, params, cfg, sl_cfg, data: kd.KinData,
   device_data = jax.tree.map(jnp.asarray, data)
   train = jax.jit(jax.vmap(make_dyna_sweep_train(
       env, policy, cfg, sl_cfg, device_data, iters)))
-  states, metrics = train(stack_members(members), states)
+  states, metrics = train(sweep.stack_members(members, jnp.int32), states)
   return states, {k: np.asarray(v)
                   for k, v in jax.device_get(metrics).items()}
 
