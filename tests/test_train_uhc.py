@@ -191,7 +191,12 @@ def test_missing_config_file(tmp_path):
 
 
 @pytest.mark.timeout(900)
-def test_eval_uhc_mujoco_backend(trained_run, tmp_path):
+def test_eval_uhc_mujoco_backend(trained_run, tmp_path, monkeypatch):
+  from egokin.train import uhc_eval
+  made = []  # the jitted host functions are made once per evaluation
+  host_fns = uhc_eval._host_fns  # pylint: disable=protected-access
+  monkeypatch.setattr(uhc_eval, "_host_fns",
+                      lambda env: made.append(1) or host_fns(env))
   out = tmp_path / "eval.json"
   assert main(["eval", "uhc", "--checkpoint", str(trained_run), "--split",
                "train", "--backend", "mujoco", "--json", str(out)]) == 0
@@ -216,6 +221,7 @@ def test_eval_uhc_mujoco_backend(trained_run, tmp_path):
                "--json", str(out2)]) == 0
   r2 = json.loads(out2.read_text())
   assert r2["iteration"] == 1 and r2["summary"]["all"]["clips"] == 3
+  assert len(made) == 2  # two evaluations, not one per clip
 
 
 def test_export_uhc_records_its_evaluation(trained_run, tmp_path, capsys):

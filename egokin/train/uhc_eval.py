@@ -164,17 +164,19 @@ def _rollout_mjx(policy: Policy, n_steps: int):
   return qpos.swapaxes(0, 1), alive.T, fail.T  # (N, T, ...)
 
 
-def _rollout_mujoco(policy: Policy, clip: int, n_steps: int):
+def _rollout_mujoco(policy: Policy, clip: int, n_steps: int, fns=None):
+  """One clip on C MuJoCo; `fns`: `_host_fns(policy.env)`, made once for
+  all the clips of an evaluation (made here when None)."""
   env = policy.env
   m = env.scene.model
   d = mujoco.MjData(m)
-  s0 = jax.jit(env.reset_to)(clip, 0)
+  reset, obs_fn, ctrl_fn = _host_fns(env) if fns is None else fns
+  s0 = reset(clip, 0)
   d.qpos[:] = np.asarray(s0.data.qpos)
   d.qvel[:] = np.asarray(s0.data.qvel)
   d.mocap_pos[:] = np.asarray(s0.data.mocap_pos)
   d.mocap_quat[:] = np.asarray(s0.data.mocap_quat)
   mujoco.mj_forward(m, d)
-  obs_fn, ctrl_fn = _host_fns(env)
   qpos, alive, fail = [], [], []
   ok = True
   for t in range(n_steps):
@@ -204,11 +206,22 @@ def _fk(qpos: np.ndarray) -> np.ndarray:
   return np.asarray(_FK(jnp.asarray(qpos, jnp.float32)))
 
 
+def _fk_padded(qpos: np.ndarray, rows: int) -> np.ndarray:
+  """`_fk` of (T, 76) poses padded (last pose repeated) to `rows`, so that
+  the clips of an evaluation share one compilation; (T, 24, 3)."""
+  n = qpos.shape[0]
+  pad = np.concatenate([qpos, np.repeat(qpos[-1:], max(rows - n, 0), 0)])
+  return _fk(pad)[:n]
+
+
 def _host_fns(env: ImitationEnv):
+  """(reset, observation, controls) of an env, jitted: made once per
+  evaluation (a jit made per clip would compile per clip)."""
+  reset = jax.jit(env.reset_to)
   obs = jax.jit(lambda q, v, c, f: env._observe_state(
       jnp.asarray(q, jnp.float32), jnp.asarray(v, jnp.float32), c, f))
   ctrl = jax.jit(env._ctrl_and_wrench)
-  return obs, ctrl
+  return reset, obs, ctrl
 
 
 def evaluate(policy: Policy, backend: str = "mjx") -> dict:
@@ -219,7 +232,8 @@ def evaluate(policy: Policy, backend: str = "mjx") -> dict:
   if backend == "mjx":
     qpos, alive, fail = _rollout_mjx(policy, n_steps)
   elif backend == "mujoco":
-    runs = [_rollout_mujoco(policy, c, int(lengths[c]) - 1)
+    fns = _host_fns(env)
+    runs = [_rollout_mujoco(policy, c, int(lengths[c]) - 1, fns)
             for c in range(lib.num_clips)]
   else:
     raise ValueError(f"backend must be 'mjx' or 'mujoco', got {backend!r}")
@@ -232,7 +246,7 @@ def evaluate(policy: Policy, backend: str = "mjx") -> dict:
     n = int(lengths[c]) - 1
     q, f = q[:n], f[:n]
     played = int(np.argmax(f)) if f.any() else n  # frames before a fall
-    sim = kinematics.to_smpl_order(_fk(q[:max(played, 3)]))
+    sim = kinematics.to_smpl_order(_fk_padded(q[:max(played, 3)], n_steps))
     ref = kinematics.to_smpl_order(np.asarray(lib.body_pos[c, 1:1 + sim.shape[0]]))
     per_clip.append({
         "clip": lib.names[c], "action": ACTIONS[int(lib.action_id[c])],
