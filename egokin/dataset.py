@@ -79,6 +79,10 @@ class DatasetConfig:
   object_noise: str = "detector"  # observe.objects preset: "detector"|"none"
   seed: int = 0  # room / noise seeds
   limit: int | None = None  # only the first N clips of the library
+  # Only the clips whose names start with one of these (e.g. ("walk", "sit"));
+  # each keeps its library index's seeds, so it is the take the whole
+  # library's dataset holds. None: every clip.
+  kinds: tuple[str, ...] | None = None
   flow_method: str = "dis"  # observe.flow method
   flow_preset: str = "medium"  # DIS preset
 
@@ -88,6 +92,11 @@ class DatasetConfig:
     if self.limit is not None and self.limit <= 0:
       raise ValueError(f"DatasetConfig.limit must be positive, got "
                        f"{self.limit}")
+    if self.kinds is not None and (
+        not self.kinds or not all(isinstance(k, str) and k
+                                  for k in self.kinds)):
+      raise ValueError(f"DatasetConfig.kinds must be non-empty name "
+                       f"prefixes, got {self.kinds!r}")
     render.palette(self.domain)
     camera_lib.camera_error_preset(self.camera_noise)
     if self.object_noise not in objects_lib.OBJECT_NOISE_PRESETS:
@@ -241,10 +250,16 @@ def build_dataset(lib, out_dir: str, config: DatasetConfig = DatasetConfig(),
   for d in dirs.values():
     os.makedirs(d, exist_ok=True)
   flow_config = config.flow_config()
+  chosen = [(i, t) for i, t in enumerate(takes)
+            if config.kinds is None or t.name.startswith(tuple(config.kinds))]
+  if not chosen:
+    raise ValueError(f"build_dataset: no clip of the library has a name "
+                     f"starting with one of {list(config.kinds)} (names: "
+                     f"{sorted({t.name for t in takes})[:5]}...)")
   records, data = [], {}
-  for i, take in enumerate(tqdm.tqdm(takes, desc="dataset", unit="take",
-                                     disable=not progress)):
-    seed = take_seed(config.seed, i)
+  for i, take in tqdm.tqdm(chosen, desc="dataset", unit="take",
+                           disable=not progress):
+    seed = take_seed(config.seed, i)  # the library index's: subsets agree
     rec = render.write_take_videos(take, dirs["videos"], seed=seed,
                                    domain=config.domain, width=config.size,
                                    height=config.size)

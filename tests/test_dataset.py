@@ -17,9 +17,8 @@ SIZE = 32
 FRAMES = 24
 
 
-@functools.lru_cache(maxsize=None)
-def build_tiny_dataset(root: str) -> str:
-  """3 short clips (walk train, push train, crouch test) at 32x32 in root."""
+def tiny_library():
+  """3 short clips: walk (train), push (train), crouch (test)."""
   from egokin.motion import library, synth
   clips = []
   for i, kind in enumerate(("walk", "push", "crouch")):
@@ -29,9 +28,15 @@ def build_tiny_dataset(root: str) -> str:
         c, qpos=c.qpos[:n], qvel=c.qvel[:n], body_pos=c.body_pos[:n],
         body_quat=c.body_quat[:n], head_pose=c.head_pose[:n],
         obj_pose=None if c.obj_pose is None else c.obj_pose[:n]))
-  lib = library.from_clips(clips, split=("train", "train", "test"))
+  return library.from_clips(clips, split=("train", "train", "test"))
+
+
+@functools.lru_cache(maxsize=None)
+def build_tiny_dataset(root: str) -> str:
+  """`tiny_library()` at 32x32 in root."""
   out = os.path.join(root, "tiny_dataset")
-  dataset.build_dataset(lib, out, dataset.DatasetConfig(size=SIZE, seed=3),
+  dataset.build_dataset(tiny_library(), out,
+                        dataset.DatasetConfig(size=SIZE, seed=3),
                         progress=False)
   return out
 
@@ -127,3 +132,31 @@ def test_config_checks():
     dataset.DatasetConfig(object_noise="lidar")
   with pytest.raises(ValueError, match="size"):
     dataset.DatasetConfig(size=0)
+
+
+def test_kinds_subset_is_the_whole_librarys_take(tiny_dataset, tmp_path):
+  """--kinds renders only the named clips, each with the seeds of its index
+  in the library: the subset's push take is the full dataset's, video and
+  noisy camera / object estimates alike."""
+  from egokin.observe import video
+  full, full_manifest = dataset.load_dataset(tiny_dataset)
+  lib = tiny_library()
+  out = str(tmp_path / "push_only")
+  manifest = dataset.build_dataset(
+      lib, out, dataset.DatasetConfig(size=SIZE, seed=3, kinds=("push",)),
+      progress=False)
+  assert list(manifest.takes) == ["push-01"]
+  sub, _ = dataset.load_dataset(out)
+  assert sub.train == ("push-01",) and sub.test == ()
+  for key in ("cam_pose", "obj_pose", "qpos", "head_vels"):
+    np.testing.assert_array_equal(sub.takes["push-01"][key],
+                                  full.takes["push-01"][key], err_msg=key)
+  np.testing.assert_array_equal(
+      video.read_video(manifest.takes["push-01"].video),
+      video.read_video(full_manifest.takes["push-01"].video))
+  with pytest.raises(ValueError, match="sit"):
+    dataset.build_dataset(lib, str(tmp_path / "none"),
+                          dataset.DatasetConfig(size=SIZE, kinds=("sit",)),
+                          progress=False)
+  with pytest.raises(ValueError, match="kinds"):
+    dataset.DatasetConfig(kinds=())

@@ -3,12 +3,15 @@
     egokin synth dataset --motions LIB.npz --out DIR [--size 64]
                          [--domain mocap|real] [--camera-noise vio|none]
                          [--object-noise detector|none] [--limit N]
+                         [--kinds walk,sit]
                          [--seed S] [--features CHECKPOINT]
 
 Renders each clip's head-camera video, computes its optical flow (cached),
 a VIO-like camera track (CSV) and object pose estimates, and writes the
 takes in the authors' layout with the library's train / test split and a
-manifest (`egokin.dataset`). With --features, per-frame flow features of the
+manifest (`egokin.dataset`). --kinds renders only the clips whose names
+start with one of the given prefixes; each is the take the whole library's
+dataset would hold (its seeds are its library index's). With --features, per-frame flow features of the
 feature CNN checkpoint are extracted into DIR/features.pkl.
 
 `egokin.commands.synth` adds it with `add_dataset_parser(synth_subparsers)`.
@@ -29,7 +32,9 @@ def _run(args: argparse.Namespace) -> int:
 
   config = dataset.DatasetConfig(
       size=args.size, domain=args.domain, camera_noise=args.camera_noise,
-      object_noise=args.object_noise, seed=args.seed, limit=args.limit)
+      object_noise=args.object_noise, seed=args.seed, limit=args.limit,
+      kinds=(tuple(k for k in args.kinds.split(",") if k)
+             if args.kinds else None))
   lib = library.load(args.motions)
   if args.features is not None:
     from egokin.features import extract  # pylint: disable=import-outside-toplevel
@@ -70,6 +75,10 @@ def add_dataset_parser(synth_subparsers) -> argparse.ArgumentParser:
                  help="object pose error model (default detector)")
   p.add_argument("--limit", type=int, default=None,
                  help="only the first N clips")
+  p.add_argument("--kinds", default=None, metavar="PREFIXES",
+                 help="only clips whose names start with one of these "
+                 "(comma-separated, e.g. walk,sit), seeded as in the whole "
+                 "library's dataset")
   p.add_argument("--seed", type=int, default=0,
                  help="seed of rooms and noise (default 0)")
   p.add_argument("--features", default=None, metavar="CHECKPOINT",
