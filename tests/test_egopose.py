@@ -165,6 +165,27 @@ def test_env_observation_and_action_mapping(small_env):
                  scene=env.scene)
 
 
+def test_mujoco_backend_steps_c_mujoco(small_env):
+  """env.backend "mujoco" (CPU training, as the UHC's): the EgoPose step is
+  C MuJoCo's `mujoco_policy_step` with the action's PD targets and no
+  residual force."""
+  import mujoco
+
+  from egokin import physics
+  _, lib, ctx = small_env
+  env = E.EgoPoseEnv(lib, ctx, E.EgoPoseConfig(objects=(), backend="mujoco"))
+  s = env.reset_to(0, 2)
+  a = 0.1 * jax.random.normal(jax.random.PRNGKey(1), (env.action_size,))
+  s1 = jax.jit(env.step)(s, a)
+  d = mujoco.MjData(env.scene.model)
+  d.qpos[:], d.qvel[:] = np.asarray(s.data.qpos), np.asarray(s.data.qvel)
+  physics.mujoco_policy_step(env.scene.model, d,
+                             np.asarray(env.action_offset + a, np.float64),
+                             np.zeros(6), root_body=int(env.scene.ids.pelvis))
+  np.testing.assert_allclose(np.asarray(s1.data.qpos), d.qpos, atol=2e-5)
+  assert float(jnp.abs(s1.data.qpos - s.data.qpos).max()) > 1e-3  # it moved
+
+
 def test_run_configs_and_overrides(tmp_path):
   smoke = T.load_run_config(os.path.join(EXPERIMENTS,
                                          "egopose_cpu_smoke.json"))

@@ -70,6 +70,7 @@ class EgoPoseConfig:
   fall_distance: float = 0.5  # m, mean heading-frame body error
   max_episode_steps: int = 200  # EgoPose's episode length
   slot_stride: int = 30  # frames per start slot
+  backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs, as the UHC)
 
   def imitation_config(self) -> ImitationConfig:
     """The `ImitationEnv` settings underneath (no standing starts)."""
@@ -77,7 +78,7 @@ class EgoPoseConfig:
         objects=tuple(self.objects), physics=self.physics,
         fall_distance=self.fall_distance,
         max_episode_steps=self.max_episode_steps, standing_start_prob=0.0,
-        slot_stride=self.slot_stride)
+        slot_stride=self.slot_stride, backend=self.backend)
 
 
 def humanoid_state(qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
