@@ -279,3 +279,34 @@ def test_report_method(cli_run, data_dir):
   assert out["resets"] == 0 and out["fell"] is None
   with pytest.raises(methods.MethodUnavailable, match="no posereg run"):
     methods.make_method("posereg", checkpoint=str(data_dir) + "/nope")
+
+
+def test_export_predicts_as_the_run(cli_run, data_dir, tmp_path):
+  """`egokin export posereg`: the weights without the optimiser state give
+  the run's predictions exactly; a damaged export names the file and key."""
+  from egokin import cli
+  out = str(tmp_path / "posereg_asset")
+  assert cli.main(["export", "posereg", "--run", cli_run, "--out", out]) == 0
+  meta = json.load(open(os.path.join(out, T.EXPORT_META), encoding="utf-8"))
+  assert meta["step"] == 60 and meta["eval"]["step"] == 60
+  run_size = sum(os.path.getsize(os.path.join(d, f))
+                 for d, _, fs in os.walk(os.path.join(cli_run, "checkpoints"))
+                 for f in fs)
+  assert os.path.getsize(os.path.join(out, T.EXPORT_FILE)) < run_size
+  ds, _ = dataset.load_dataset(data_dir)
+  take = ds.takes["walk-02"]
+  inputs = {"features": take["of_features"], "cam_pose": take["cam_pose"]}
+  (p_run, c_run), (p_exp, c_exp) = T.load_posereg(cli_run), T.load_posereg(out)
+  assert c_exp == c_run
+  np.testing.assert_array_equal(T.predict_posereg(p_exp, c_exp, inputs),
+                                T.predict_posereg(p_run, c_run, inputs))
+  with pytest.raises(ValueError, match="exported PoseReg run"):
+    T.load_posereg(out, step=20)
+  npz = os.path.join(out, T.EXPORT_FILE)
+  with np.load(npz) as z:
+    arrays = {k: z[k] for k in z.files}
+  name = next(k for k in arrays if k.startswith("net/"))
+  arrays[name] = arrays[name][..., :1]
+  np.savez(npz, **arrays)
+  with pytest.raises(ValueError, match=f"posereg.npz: key '{name}' has shape"):
+    T.load_posereg(out)

@@ -20,8 +20,11 @@ from typing import Any
 
 import numpy as np
 
-DEFAULTS = {"posereg": os.path.join("assets", "posereg"),
-            "egopose": os.path.join("assets", "egopose")}
+# The shipped runs (absolute: the report finds them from any directory).
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), "assets")
+DEFAULTS = {"posereg": os.path.join(ASSETS, "posereg"),
+            "egopose": os.path.join(ASSETS, "egopose")}
 
 
 def _observations(inputs) -> dict[str, Any]:

@@ -1,7 +1,9 @@
-"""`egokin export uhc|kinpoly`: a trained stage as a small shipped asset.
+"""`egokin export uhc|kinpoly|posereg|features`: a trained stage as a small
+shipped asset.
 
     egokin export uhc --run RUN [--out assets/uhc] [--eval EVAL.json]
     egokin export kinpoly --run RUN [--out assets/kinpoly/<stage>]
+    egokin export posereg --run RUN [--out assets/posereg]
     egokin export features --run RUN --out DIR
 
 Writes OUT/uhc.npz (policy weights and observation statistics, float32)
@@ -13,6 +15,11 @@ later stages read.
 `export kinpoly` writes an Alg. 1 (sl) or Alg. 2 (dyna) run's newest
 weights without the optimiser state (`egokin.train.kinpoly_sl.export_kinpoly`):
 OUT/kinpoly.npz, OUT/config.json, OUT/export.json (stage, run, eval.json).
+
+`export posereg` writes a PoseReg baseline run's newest network weights and
+standardisation (`egokin.train.posereg.export_posereg`): OUT/posereg.npz,
+OUT/config.json, OUT/export.json; the report's posereg method reads
+assets/posereg by default.
 
 `export features` writes a feature-CNN run's latest checkpoint for inference
 (`egokin.features.train.export_checkpoint`: params and normalisation, no
@@ -75,6 +82,19 @@ def _export_features(args) -> int:
   return 0
 
 
+def _export_posereg(args) -> int:
+  import os
+
+  from egokin.baselines.methods import DEFAULTS
+  from egokin.train import posereg
+  out = args.out or DEFAULTS["posereg"]
+  meta = posereg.export_posereg(args.run, out)
+  size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
+  print(f"egokin export posereg: {args.run} (step {meta['step']}) -> {out} "
+        f"({size / 1e6:.1f} MB)")
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("export", help="export a trained stage as an "
                             "asset")
@@ -91,6 +111,11 @@ def register(subparsers) -> None:
   k.add_argument("--out", help="directory (default: assets/kinpoly/sl or "
                  "assets/kinpoly/dyna, by the run's stage)")
   k.set_defaults(func=_export_kinpoly)
+  r = sub.add_parser("posereg", help="a PoseReg baseline run's weights")
+  r.add_argument("--run", required=True, help="`egokin train posereg` run dir")
+  r.add_argument("--out", help="directory (default: assets/posereg, the "
+                 "report's posereg method's default)")
+  r.set_defaults(func=_export_posereg)
   f = sub.add_parser("features", help="a feature-CNN run's encoder")
   f.add_argument("--run", required=True,
                  help="`egokin train features` run dir")

@@ -125,3 +125,34 @@ def named_leaves(tree) -> dict[str, Any]:
   """{param_name(path): leaf} over the leaves of `tree`."""
   return {param_name(path): leaf for path, leaf
           in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def load_named_npz(npz: str, template, what: str):
+  """The tree of `template` (arrays or shape structs) filled from the .npz
+  `npz` written from `named_leaves`, checked leaf by leaf: a missing,
+  extra or wrongly shaped key is a `FileFormatError` naming the file, the
+  key and both shapes (`what` says what the template is, e.g. "the policy
+  of config.json")."""
+  import numpy as np  # pylint: disable=import-outside-toplevel
+
+  from egokin import io as eio  # pylint: disable=import-outside-toplevel
+  leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+  with np.load(npz, allow_pickle=False) as z:
+    stored = {k: z[k] for k in z.files}
+  out = []
+  for key_path, want in leaves:
+    name = param_name(key_path)
+    if name not in stored:
+      raise eio.FileFormatError(
+          f"{npz}: missing key {name!r} (expected shape {tuple(want.shape)} "
+          f"for {what})")
+    got = stored.pop(name)
+    if got.shape != tuple(want.shape):
+      raise eio.FileFormatError(
+          f"{npz}: key {name!r} has shape {got.shape}, expected "
+          f"{tuple(want.shape)} ({what})")
+    out.append(jnp.asarray(got, want.dtype))
+  if stored:
+    raise eio.FileFormatError(f"{npz}: unexpected keys {sorted(stored)} "
+                              f"for {what}")
+  return jax.tree_util.tree_unflatten(treedef, out)

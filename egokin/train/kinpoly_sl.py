@@ -60,7 +60,7 @@ from egokin import rotations as rot
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
 from egokin.policies import kinematic as kin
-from egokin.policies.networks import named_leaves, param_name
+from egokin.policies.networks import load_named_npz, named_leaves
 from egokin.train import kinpoly_data as kd
 from egokin.train.checkpoint import Checkpointer, StopRequest, restore_latest
 
@@ -689,28 +689,9 @@ def run_stage(run_dir: str) -> str:
 def _load_exported(path: str, policy: kin.KinematicPolicy):
   """The params in PATH/kinpoly.npz, checked leaf by leaf against the
   structure `policy` (built from PATH/config.json) initialises."""
-  npz = os.path.join(path, EXPORT_FILE)
-  template = jax.eval_shape(policy.init, jax.random.PRNGKey(0))
-  leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-  with np.load(npz, allow_pickle=False) as z:
-    stored = {k: z[k] for k in z.files}
-  out = []
-  for key_path, want in leaves:
-    name = param_name(key_path)
-    if name not in stored:
-      raise eio.FileFormatError(
-          f"{npz}: missing key {name!r} (expected shape {tuple(want.shape)} "
-          f"for the policy of {CONFIG_FILE})")
-    got = stored.pop(name)
-    if got.shape != tuple(want.shape):
-      raise eio.FileFormatError(
-          f"{npz}: key {name!r} has shape {got.shape}, expected "
-          f"{tuple(want.shape)} (the policy of {CONFIG_FILE})")
-    out.append(jnp.asarray(got, want.dtype))
-  if stored:
-    raise eio.FileFormatError(f"{npz}: unexpected keys {sorted(stored)} "
-                              f"for the policy of {CONFIG_FILE}")
-  return jax.tree_util.tree_unflatten(treedef, out)
+  return load_named_npz(os.path.join(path, EXPORT_FILE),
+                        jax.eval_shape(policy.init, jax.random.PRNGKey(0)),
+                        f"the policy of {CONFIG_FILE}")
 
 
 def export_kinpoly(run_dir: str, out_dir: str) -> dict:

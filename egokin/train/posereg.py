@@ -58,11 +58,14 @@ from egokin.features import train as features_train
 from egokin.model import smpl_constants as C
 from egokin.motion.clip import bucket_size
 from egokin.policies import posereg as P
+from egokin.policies.networks import load_named_npz, named_leaves
 from egokin.train.checkpoint import StopRequest
 
 CONFIG_FILE = "config.json"
 EVAL_FILE = "eval.json"
 METRICS_FILE = "metrics.jsonl"
+EXPORT_FILE = "posereg.npz"  # an exported run's inference weights
+EXPORT_META = "export.json"  # its source run, step and eval.json
 LOSS_TERMS = ("root_orientation", "root_height", "joint_angles",
               "root_velocity", "body_positions")
 
@@ -513,10 +516,56 @@ def restore_checkpoint(run_dir: str, target: Mapping[str, Any] | None = None,
 
 def load_posereg(run_dir: str, step: int | None = None
                  ) -> tuple[dict[str, Any], PoseRegConfig]:
-  """(inference params, config) of a `egokin train posereg` run directory."""
+  """(inference params, config) of a `egokin train posereg` run directory,
+  or of a run exported by `export_posereg` (a directory holding
+  posereg.npz; `step` must then be None)."""
   config = load_config(os.path.join(run_dir, CONFIG_FILE))
+  npz = os.path.join(run_dir, EXPORT_FILE)
+  if os.path.isfile(npz):
+    if step is not None:
+      raise ValueError(f"{run_dir}: an exported PoseReg run holds one step; "
+                       f"step={step} needs the training run")
+    return load_named_npz(npz, _inference_template(config, npz),
+                          f"the PoseReg network of {CONFIG_FILE}"), config
   raw = restore_checkpoint(run_dir, step=step)
   return model_params(raw["params"], raw["stats"]), config
+
+
+def _inference_template(config: PoseRegConfig, npz: str):
+  """Shape structs of `model_params` for `config`; the feature size is the
+  stored feature mean's."""
+  with np.load(npz, allow_pickle=False) as z:
+    if "stats/feature_mean" not in z.files:
+      raise eio.FileFormatError(f"{npz}: missing key 'stats/feature_mean' "
+                                "(expected shape (D,), the feature size)")
+    dim = int(z["stats/feature_mean"].shape[0])
+  net = jax.eval_shape(lambda: init_state(config, dim)["params"])
+  vec = lambda n: jax.ShapeDtypeStruct((n,), jnp.float32)  # noqa: E731
+  return {"net": net, "stats": {"feature_mean": vec(dim),
+                                "feature_std": vec(dim),
+                                "target_mean": vec(P.OUT_SIZE),
+                                "target_std": vec(P.OUT_SIZE)}}
+
+
+def export_posereg(run_dir: str, out_dir: str) -> dict:
+  """Writes a PoseReg run's newest weights and standardisation without the
+  optimiser state as OUT/posereg.npz, its config as OUT/config.json and
+  OUT/export.json (source run, step, its eval.json); `load_posereg(OUT)`
+  and the report's "posereg" method read it. Returns export.json's
+  contents."""
+  params, config = load_posereg(run_dir)
+  os.makedirs(out_dir, exist_ok=True)
+  eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE), **{
+      k: np.asarray(v) for k, v in named_leaves(jax.device_get(params)).items()})
+  features_train.save_config(os.path.join(out_dir, CONFIG_FILE), config)
+  meta = {"format": 1, "stage": "posereg", "run": os.path.abspath(run_dir),
+          "step": features_train.latest_step(run_dir)}
+  eval_path = os.path.join(run_dir, EVAL_FILE)
+  if os.path.isfile(eval_path):
+    with open(eval_path, encoding="utf-8") as f:
+      meta["eval"] = json.load(f)
+  eio.atomic_write_json(os.path.join(out_dir, EXPORT_META), meta)
+  return meta
 
 
 # ----------------------------------------------------------------------------
