@@ -310,3 +310,25 @@ def test_export_predicts_as_the_run(cli_run, data_dir, tmp_path):
   np.savez(npz, **arrays)
   with pytest.raises(ValueError, match=f"posereg.npz: key '{name}' has shape"):
     T.load_posereg(out)
+
+
+def test_evaluate_is_per_take(cli_run, data_dir):
+  """The held-out loss terms are per take: a take and its copy 2 m away
+  score as the take alone (the root-velocity targets are finite
+  differences, which must not run across the seam between two takes)."""
+  params, config = T.load_posereg(cli_run)
+  ds, _ = dataset.load_dataset(data_dir)
+  (take,) = T.takes_from_dataset(ds, ["walk-02"], data_dir)
+  shift = np.zeros(76, np.float32)
+  shift[0] = 2.0
+  moved = take._replace(name="moved", qpos=take.qpos + shift,
+                        cam_pose=take.cam_pose + shift[:7])
+  one = T.evaluate(params, config, [take])
+  two = T.evaluate(params, config, [take, moved])
+  assert two["frames"] == 2 * one["frames"]
+  # (E_root and E_cam, the authors' I - T_pred T_gt^-1, are not invariant
+  # to moving both poses; the losses and the MPJPEs are.)
+  keys = [k for k in one if k.startswith("loss") or "mpjpe" in k]
+  assert "loss/root_velocity" in keys and "global_mpjpe" in keys
+  for key in keys:
+    assert two[key] == pytest.approx(one[key], rel=1e-4, abs=1e-6), key

@@ -431,9 +431,12 @@ def evaluate(params, config: PoseRegConfig,
   """
   outs, preds = zip(*(_predict(params, config, t.features, t.cam_pose[0])
                       for t in takes))
+  # Targets per take: their root velocities are finite differences, which
+  # across two concatenated takes would be a jump of metres in a frame.
   res = _eval_fn(config.weights())(
       np.concatenate(outs), np.concatenate(preds),
-      np.concatenate([t.qpos for t in takes]))
+      np.concatenate([t.qpos for t in takes]),
+      np.concatenate([np.asarray(_targets(t.qpos)) for t in takes]))
   return {"frames": int(sum(o.shape[0] for o in outs)),
           "takes": [t.name for t in takes],
           **{k: float(v) for k, v in res.items()}}
@@ -445,15 +448,16 @@ def _eval_fn(weights: Mapping[str, float]):
 
 @functools.lru_cache(maxsize=4)
 def _eval_jit(weights: tuple[tuple[str, float], ...]):
-  """Jitted (out (F, 80), pred qpos (F, 76), gt qpos (F, 76)) -> metrics."""
+  """Jitted (out (F, 80), pred qpos (F, 76), gt qpos (F, 76), gt targets
+  (F, 80), each take's `pose_targets`) -> metrics."""
   weights = dict(weights)
 
-  def run(out, pred, gt):
+  def run(out, pred, gt, targets):
     # One forward-kinematics call for the (prediction, truth) pair keeps the
     # program (and its compile time) small; the body-position term reads
     # the same bodies in each root's heading frame (= local_body_positions).
     ones = jnp.ones(out.shape[0])
-    _, terms = compute_loss(out, P.pose_targets(gt), ones,
+    _, terms = compute_loss(out, targets, ones,
                             dict.fromkeys(LOSS_TERMS, 1.0)
                             | {"body_positions": 0.0})
     both = jnp.stack([pred, gt])
