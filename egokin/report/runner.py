@@ -10,7 +10,9 @@ predicts every take; `egokin.evaluation.evaluate_take` scores it and
     results.json   per dataset / split / method: the summary, every take's
                    row, and the checkpoints the numbers came from
     report.md      Table 1 (main methods), Table 2 (ablations), per-class
-                   success, the skipped methods and why, links to the files
+                   success, the paper's Table 1 claims checked on these
+                   numbers (`report.claims`, when kinpoly-dyna ran), the
+                   skipped methods and why, links to the files
     report.html    the same, self-contained (relative links)
     plots/         success_<dataset>_<split>.png, curves_<run>.png
     videos/        <dataset>_<split>_<method>_<take>.mp4 (+ .png frames)
@@ -40,7 +42,7 @@ from egokin.io import atomic_write_json, atomic_write_text
 from egokin.observe.render import safe_filename
 from egokin.report import methods as methods_lib
 from egokin.report import page as page_lib
-from egokin.report import plots, tables, videos
+from egokin.report import claims, plots, tables, videos
 
 SPLITS = ("train", "test")
 
@@ -248,6 +250,10 @@ def run_report(out_dir: str, sources: Sequence[Source],
             "checkpoints": list(m.checkpoints), "summary":
             evaluation.summarize(good), "errors": len(rows) - len(good),
             "rows": rows, "videos": vids}
+      if claims.OURS in entry["methods"]:
+        entry["claims"] = claims.check_claims(
+            {n: r["summary"] for n, r in entry["methods"].items()},
+            {n: status[n]["simulated"] for n in entry["methods"]})
       entry["plot"] = _success_plot(out_dir, entry, status)
       results.append(entry)
   auto = [c for m in ready for c in m.checkpoints
@@ -302,6 +308,9 @@ def entry_tables(entry: dict, status: dict) -> list[tables.Table]:
                                      f"Table 2 (ablations): {where}"))
   out.append(tables.per_class_table(rows["main"] + rows["ablation"],
                                     f"S_inter per action: {where}"))
+  if entry.get("claims"):
+    out.append(claims.claims_table(entry["claims"],
+                                   f"The paper's claims: {where}"))
   return out
 
 
