@@ -252,7 +252,7 @@ def build_dataset(lib, out_dir: str, config: DatasetConfig = DatasetConfig(),
   flow_config = config.flow_config()
   chosen = [(i, t) for i, t in enumerate(takes)
             if config.kinds is None or t.name.startswith(tuple(config.kinds))]
-  if not chosen:
+  if config.kinds is not None and not chosen:
     raise ValueError(f"build_dataset: no clip of the library has a name "
                      f"starting with one of {list(config.kinds)} (names: "
                      f"{sorted({t.name for t in takes})[:5]}...)")

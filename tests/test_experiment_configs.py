@@ -15,13 +15,10 @@ EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(
 def _load(path: str):
   # pylint: disable=import-outside-toplevel
   from egokin import config_json
+  from egokin.commands.sweep import _load_toy  # `egokin sweep --env toy`
   from egokin.features import train as features
   from egokin.train import egopose, kinpoly_dyna, kinpoly_sl, posereg, sweep
   from egokin.train import uhc
-  from egokin.train.config import PPOConfig
-  def toy(p):
-    with open(p, encoding="utf-8") as f:
-      return PPOConfig.from_dict(json.load(f)["ppo"])
   loaders = (("uhc_", uhc.load_run_config),
              ("egopose_", egopose.load_run_config),
              ("kinpoly_sl_", kinpoly_sl.load_config),
@@ -30,7 +27,7 @@ def _load(path: str):
              ("features_", features.load_config),
              ("posereg_", posereg.load_config),
              ("sweep_grid_", sweep.load_grid),
-             ("sweep_toy", toy))
+             ("sweep_toy", lambda p: _load_toy(p, [])[1]))
   name = os.path.basename(path)
   for prefix, load in loaders:
     if name.startswith(prefix):

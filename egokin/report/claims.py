@@ -97,7 +97,7 @@ def check_claims(summaries: Mapping[str, Mapping[str, Any]],
     ours, why = _value(summaries, simulated, OURS, c.key)
     other, why_other = (None, "") if c.other is None else _value(
         summaries, simulated, c.other, c.key)
-    missing = why or (why_other if c.other is not None else "")
+    missing = why or why_other
     if missing:
       holds, here = None, "-"
     elif c.other is None:
