@@ -218,6 +218,54 @@ def test_run_configs_and_overrides(tmp_path):
     T.load_posereg_run(cfg.data)
 
 
+def _hand_made_export(path, obs=7, act=3, shapes=None):
+  """An export_egopose folder written by hand: random networks of
+  obs / act sizes (`shapes` overrides a key's array)."""
+  from egokin import config_json, io as eio
+  from egokin.policies.networks import make_ppo_networks, named_leaves
+  cfg = T.load_run_config(None, ["data.posereg=../posereg"])
+  os.makedirs(path)
+  config_json.save_json(os.path.join(path, T.RUN_FILE), cfg)
+  eio.atomic_write_json(os.path.join(path, T.INFO_FILE), {
+      "observation_size": obs, "action_size": act, "context_size": 0})
+  eio.atomic_write_json(os.path.join(path, T.EXPORT_META), {"step": 5})
+  params = make_ppo_networks(obs, act, cfg.ppo).init(jax.random.PRNGKey(3))
+  rng = np.random.default_rng(0)
+  tree = {"params": params, "normaliser": {
+      "count": np.float32(9.0), "mean": rng.normal(size=obs),
+      "m2": rng.uniform(1, 2, size=obs)}}
+  arrays = {k: np.asarray(v, np.float32) for k, v in
+            named_leaves(tree).items()}
+  arrays.update(shapes or {})
+  np.savez(os.path.join(path, T.EXPORT_FILE), **arrays)
+  return cfg, arrays
+
+
+def test_export_folder_round_trip_and_bad_shapes(tmp_path):
+  from egokin import io as eio
+  from egokin.policies.networks import named_leaves
+  path = str(tmp_path / "assets" / "egopose")
+  cfg, arrays = _hand_made_export(path)
+  assert T.is_export(path) and not T.is_export(str(tmp_path))
+  info = json.load(open(os.path.join(path, T.INFO_FILE)))
+  params, norm, step = T._load_export(path, info, cfg)
+  assert step == 5 and float(norm.count) == 9.0
+  np.testing.assert_array_equal(norm.mean, arrays["normaliser/mean"])
+  for k, v in named_leaves(params).items():
+    np.testing.assert_array_equal(v, arrays[f"params/{k}"])
+  # An export's relative data.posereg is relative to the export folder.
+  assert T._posereg_path(path, cfg).data.posereg == str(
+      tmp_path / "assets" / "posereg")
+  bad = str(tmp_path / "bad")
+  key = "params/policy/params/hidden_0/kernel"
+  assert key in arrays
+  _hand_made_export(bad, shapes={key: np.zeros((6, 300), np.float32)})
+  with pytest.raises(eio.FileFormatError,
+                     match=r"egopose.npz: key .*hidden_0/kernel.* shape "
+                     r"\(6, 300\), expected \(7, 300\)"):
+    T.load_egopose(bad)
+
+
 def test_clip_from_take_and_context_padding(tmp_path):
   from test_posereg import tiny_clips, write_feature_dataset
   root = write_feature_dataset(str(tmp_path / "d"), tiny_clips(),
@@ -253,7 +301,7 @@ def test_train_and_predict_smoke(tmp_path):
   from test_posereg import TINY, tiny_clips, write_feature_dataset
   root = write_feature_dataset(str(tmp_path / "d"), tiny_clips(),
                                ("train", "train", "test"))
-  pr = str(tmp_path / "posereg")
+  pr = str(tmp_path / "ship" / "posereg")  # moved with the export below
   posereg.train(dataclasses.replace(TINY, steps=20, checkpoint_every=20),
                 root, pr, progress=False)
   out = str(tmp_path / "egopose")
@@ -300,3 +348,20 @@ def test_train_and_predict_smoke(tmp_path):
   pred = methods.check_prediction("egopose", inputs, method.predict(inputs))
   np.testing.assert_allclose(pred["qpos"], res["qpos"], atol=1e-6)
   assert pred["resets"] == res["resets"]
+  # The export (no optimiser state) predicts the same, moved with its
+  # PoseReg to another folder.
+  import shutil
+  from egokin import cli
+  ship = str(tmp_path / "ship" / "egopose")
+  assert cli.main(["export", "egopose", "--run", out, "--out", ship]) == 0
+  assert json.load(open(os.path.join(ship, T.EXPORT_META)))["step"] == 2
+  assert json.load(open(os.path.join(ship, T.RUN_FILE)))["data"][
+      "posereg"] == os.path.join("..", "posereg")
+  moved = str(tmp_path / "moved")
+  shutil.move(str(tmp_path / "ship"), moved)  # the export and its PoseReg
+  exported = T.load_egopose(os.path.join(moved, "egopose"))
+  assert exported.iteration == 2
+  res2 = T.predict_egopose(exported, {"features": take["of_features"],
+                                      "cam_pose": take["cam_pose"]})
+  np.testing.assert_allclose(res2["qpos"], res["qpos"], atol=1e-6)
+  assert res2["resets"] == res["resets"]

@@ -1,9 +1,10 @@
-"""`egokin export uhc|kinpoly|posereg|features`: a trained stage as a small
+"""`egokin export uhc|kinpoly|posereg|egopose|features`: a trained stage as a small
 shipped asset.
 
     egokin export uhc --run RUN [--out assets/uhc] [--eval EVAL.json]
     egokin export kinpoly --run RUN [--out assets/kinpoly/<stage>]
     egokin export posereg --run RUN [--out assets/posereg]
+    egokin export egopose --run RUN [--out assets/egopose]
     egokin export features --run RUN --out DIR
 
 Writes OUT/uhc.npz (policy weights and observation statistics, float32)
@@ -20,6 +21,12 @@ OUT/kinpoly.npz, OUT/config.json, OUT/export.json (stage, run, eval.json).
 standardisation (`egokin.train.posereg.export_posereg`): OUT/posereg.npz,
 OUT/config.json, OUT/export.json; the report's posereg method reads
 assets/posereg by default.
+
+`export egopose` writes an EgoPose baseline run's newest policy, value and
+observation normaliser (`egokin.train.egopose.export_egopose`):
+OUT/egopose.npz, OUT/run.json (data.posereg relative to OUT),
+OUT/egopose.json, OUT/export.json; the report's egopose method reads
+assets/egopose by default.
 
 `export features` writes a feature-CNN run's latest checkpoint for inference
 (`egokin.features.train.export_checkpoint`: params and normalisation, no
@@ -82,16 +89,20 @@ def _export_features(args) -> int:
   return 0
 
 
-def _export_posereg(args) -> int:
+def _export_baseline(args) -> int:
+  """`export posereg` / `export egopose`: a baseline run -> its default
+  asset folder (the report's method reads it)."""
   import os
 
   from egokin.baselines.methods import DEFAULTS
-  from egokin.train import posereg
-  out = args.out or DEFAULTS["posereg"]
-  meta = posereg.export_posereg(args.run, out)
+  from egokin.train import egopose, posereg
+  export = {"posereg": posereg.export_posereg,
+            "egopose": egopose.export_egopose}[args.export_command]
+  out = args.out or DEFAULTS[args.export_command]
+  meta = export(args.run, out)
   size = sum(os.path.getsize(os.path.join(out, f)) for f in os.listdir(out))
-  print(f"egokin export posereg: {args.run} (step {meta['step']}) -> {out} "
-        f"({size / 1e6:.1f} MB)")
+  print(f"egokin export {args.export_command}: {args.run} (step "
+        f"{meta['step']}) -> {out} ({size / 1e6:.1f} MB)")
   return 0
 
 
@@ -115,7 +126,13 @@ def register(subparsers) -> None:
   r.add_argument("--run", required=True, help="`egokin train posereg` run dir")
   r.add_argument("--out", help="directory (default: assets/posereg, the "
                  "report's posereg method's default)")
-  r.set_defaults(func=_export_posereg)
+  r.set_defaults(func=_export_baseline)
+  e = sub.add_parser("egopose", help="an EgoPose baseline run's networks")
+  e.add_argument("--run", required=True, help="`egokin train egopose` run dir")
+  e.add_argument("--out", help="directory (default: assets/egopose, the "
+                 "report's egopose method's default; keep it beside the "
+                 "run's PoseReg export: the path to it is stored relative)")
+  e.set_defaults(func=_export_baseline)
   f = sub.add_parser("features", help="a feature-CNN run's encoder")
   f.add_argument("--run", required=True,
                  help="`egokin train features` run dir")

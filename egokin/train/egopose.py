@@ -62,6 +62,8 @@ from egokin.motion import synth
 from egokin.motion.clip import ACTIONS, MotionClip
 from egokin.motion.synth import actions
 from egokin.policies import egopose as policy_lib
+from egokin.policies.networks import (load_named_npz, make_ppo_networks,
+                                      named_leaves)
 from egokin.train import checkpoint as ckpt_lib
 from egokin.train import posereg as posereg_lib
 from egokin.train.config import PPOConfig
@@ -69,6 +71,8 @@ from egokin.train.normalize import RunningStats
 
 RUN_FILE = "run.json"
 INFO_FILE = "egopose.json"
+EXPORT_FILE = "egopose.npz"  # export_egopose: weights, no optimiser state
+EXPORT_META = "export.json"
 CONTEXTS = ("posereg", "features")
 
 
@@ -282,11 +286,52 @@ def restore_params(run_dir: str) -> tuple[Any, RunningStats, int]:
                        m2=jnp.asarray(norm["m2"])), int(step))
 
 
+def _networks_template(info: Mapping[str, Any], cfg: EgoPoseRunConfig):
+  """Shape structs of {"params": PPO params, "normaliser": stats} of a run
+  with `info` (RUN/egopose.json)."""
+  obs, act = int(info["observation_size"]), int(info["action_size"])
+  nets = make_ppo_networks(obs, act, cfg.ppo)
+  vec = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
+  return {"params": jax.eval_shape(nets.init, jax.random.PRNGKey(0)),
+          "normaliser": {"count": vec(), "mean": vec(obs), "m2": vec(obs)}}
+
+
+def _load_export(export_dir: str, info: Mapping[str, Any],
+                 cfg: EgoPoseRunConfig) -> tuple[Any, RunningStats, int]:
+  """(PPO params, normaliser, iteration) of an `export_egopose` folder."""
+  npz = os.path.join(export_dir, EXPORT_FILE)
+  tree = load_named_npz(npz, _networks_template(info, cfg),
+                        f"the EgoPose networks of {INFO_FILE} and {RUN_FILE}")
+  meta = _read_json(os.path.join(export_dir, EXPORT_META))
+  norm = tree["normaliser"]
+  return (tree["params"], RunningStats(count=norm["count"], mean=norm["mean"],
+                                       m2=norm["m2"]), int(meta["step"]))
+
+
+def _posereg_path(run_dir: str, cfg: EgoPoseRunConfig) -> EgoPoseRunConfig:
+  """An exported run's relative data.posereg is relative to its folder."""
+  path = cfg.data.posereg
+  if not path or os.path.isabs(path):
+    return cfg
+  return dataclasses.replace(cfg, data=dataclasses.replace(
+      cfg.data, posereg=os.path.normpath(os.path.join(run_dir, path))))
+
+
+def is_export(path: str) -> bool:
+  """Whether `path` is an `export_egopose` folder (not a training run)."""
+  return os.path.isfile(os.path.join(path, EXPORT_FILE))
+
+
 def load_egopose(run_dir: str) -> EgoPoseModel:
-  """A trained EgoPose run (its PoseReg run from run.json's data.posereg)."""
+  """A trained EgoPose run, or a folder written by `export_egopose`, with
+  its PoseReg (run.json's data.posereg; in an export, relative to it)."""
   cfg = load_run_config(os.path.join(run_dir, RUN_FILE))
   info = _read_json(os.path.join(run_dir, INFO_FILE))
-  params, normaliser, step = restore_params(run_dir)
+  if is_export(run_dir):
+    cfg = _posereg_path(run_dir, cfg)
+    params, normaliser, step = _load_export(run_dir, info, cfg)
+  else:
+    params, normaliser, step = restore_params(run_dir)
   policy = policy_lib.make_policy(params, normaliser,
                                   int(info["observation_size"]),
                                   int(info["action_size"]), cfg.ppo)
@@ -294,6 +339,36 @@ def load_egopose(run_dir: str) -> EgoPoseModel:
       cfg, policy, np.asarray(info["action_offset"], np.float32),
       load_posereg_run(cfg.data), step, run_dir, info,
       build_scene(cfg.env.objects, options=cfg.env.physics))
+
+
+def export_egopose(run_dir: str, out_dir: str) -> dict:
+  """Writes an EgoPose run's newest policy, value and observation
+  normaliser without the optimiser state: OUT/egopose.npz (one array per
+  parameter, named by its path), OUT/run.json (the run's config, its
+  data.posereg made relative to OUT so the folder and its PoseReg move
+  together, e.g. assets/egopose and assets/posereg), OUT/egopose.json and
+  OUT/export.json (source run, iteration, train takes). `load_egopose(OUT)`
+  and the report's "egopose" method read it. Returns export.json's
+  contents."""
+  cfg = load_run_config(os.path.join(run_dir, RUN_FILE))
+  info = _read_json(os.path.join(run_dir, INFO_FILE))
+  params, normaliser, step = restore_params(run_dir)
+  load_posereg_run(cfg.data)  # the export is useless without its PoseReg
+  os.makedirs(out_dir, exist_ok=True)
+  tree = {"params": jax.device_get(params),
+          "normaliser": {"count": normaliser.count, "mean": normaliser.mean,
+                         "m2": normaliser.m2}}
+  eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE), **{
+      k: np.asarray(v, np.float32) for k, v in named_leaves(tree).items()})
+  rel = os.path.relpath(os.path.abspath(cfg.data.posereg),
+                        os.path.abspath(out_dir))
+  config_json.save_json(os.path.join(out_dir, RUN_FILE), dataclasses.replace(
+      cfg, data=dataclasses.replace(cfg.data, posereg=rel)))
+  eio.atomic_write_json(os.path.join(out_dir, INFO_FILE), info)
+  meta = {"format": 1, "stage": "egopose", "run": os.path.abspath(run_dir),
+          "step": step, "posereg": os.path.abspath(cfg.data.posereg)}
+  eio.atomic_write_json(os.path.join(out_dir, EXPORT_META), meta)
+  return meta
 
 
 def _test_env(model: EgoPoseModel, kin_qpos: np.ndarray, obj_class: int,
