@@ -266,6 +266,18 @@ def test_export_folder_round_trip_and_bad_shapes(tmp_path):
     T.load_egopose(bad)
 
 
+def test_shipped_export_loads_with_the_shipped_posereg():
+  from egokin.baselines.methods import DEFAULTS
+  model = T.load_egopose(DEFAULTS["egopose"])
+  assert model.iteration == 2000
+  assert model.config.data.posereg == os.path.normpath(DEFAULTS["posereg"])
+  assert model.config.env.backend == "mujoco"
+  obs = np.zeros(model.info["observation_size"], np.float32)
+  act = np.asarray(model.policy.act(obs))
+  assert act.shape == (69,) and np.all(np.isfinite(act))
+  assert np.isfinite(float(model.policy.value(obs)))
+
+
 def test_clip_from_take_and_context_padding(tmp_path):
   from test_posereg import tiny_clips, write_feature_dataset
   root = write_feature_dataset(str(tmp_path / "d"), tiny_clips(),
