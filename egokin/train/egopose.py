@@ -346,8 +346,9 @@ def export_egopose(run_dir: str, out_dir: str) -> dict:
   normaliser without the optimiser state: OUT/egopose.npz (one array per
   parameter, named by its path), OUT/run.json (the run's config, its
   data.posereg made relative to OUT so the folder and its PoseReg move
-  together, e.g. assets/egopose and assets/posereg), OUT/egopose.json and
-  OUT/export.json (source run, iteration, train takes). `load_egopose(OUT)`
+  together, e.g. assets/egopose and assets/posereg), OUT/egopose.json
+  (sizes, action offset, train takes) and OUT/export.json (source run,
+  iteration, the PoseReg's absolute path at export time). `load_egopose(OUT)`
   and the report's "egopose" method read it. Returns export.json's
   contents."""
   cfg = load_run_config(os.path.join(run_dir, RUN_FILE))
