@@ -204,7 +204,9 @@ def build_splits(out_dir: str, n_train: int = 212, n_test: int = 54,
     max_frames: cut every take to its first frames (quick looks, tests).
     encoder: an `egokin.features.Encoder` whose flow size is `size`, to
       write each dataset's features.pkl; None: no features.
-    splits: the split configs (a test-only one gets n_real takes).
+    splits: the split configs (a test-only one gets n_real takes); a
+      split given no takes (e.g. n_real=0) is skipped: no directory, no
+      manifest entry.
     progress: tqdm bars.
 
   Returns:
@@ -212,10 +214,16 @@ def build_splits(out_dir: str, n_train: int = 212, n_test: int = 54,
 
   Raises:
     RenderBackendError: no headless GL backend.
+    ValueError: no split has a take.
   """
+  plan = [(split, (0, n_real) if split.test_only else (n_train, n_test))
+          for split in splits]
+  plan = [(split, sizes) for split, sizes in plan if sum(sizes) > 0]
+  if not plan:
+    raise ValueError(f"{out_dir}: no takes to write (n_train={n_train}, "
+                     f"n_test={n_test}, n_real={n_real})")
   datasets = {}
-  for split in splits:
-    sizes = (0, n_real) if split.test_only else (n_train, n_test)
+  for split, sizes in plan:
     lib, records = make_library(split, *sizes, seed, min_seconds,
                                 max_seconds, max_frames)
     d = os.path.join(out_dir, split.name)

@@ -64,6 +64,20 @@ def test_split_libraries():
     splits.SplitConfig("x", "mocap", "vio_x", "detector", ("walk",), False)
 
 
+def test_a_split_without_takes_is_skipped(tmp_path, monkeypatch):
+  built_dirs = []
+  monkeypatch.setattr(splits.dataset_lib, "build_dataset",
+                      lambda lib, d, *a, **k: built_dirs.append(d))
+  m = splits.build_splits(str(tmp_path), 1, 1, 0, min_seconds=0.5,
+                          max_seconds=0.6, max_frames=8, progress=False)
+  assert list(m["datasets"]) == ["mocap"]
+  assert built_dirs == [str(tmp_path / "mocap")]
+  assert not (tmp_path / "real").exists()
+  assert list(splits.read_splits(str(tmp_path))["datasets"]) == ["mocap"]
+  with pytest.raises(ValueError, match="no takes to write"):
+    splits.build_splits(str(tmp_path / "none"), 0, 0, 0, progress=False)
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
   from egokin.commands import synth as synth_cmd

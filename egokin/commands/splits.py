@@ -81,7 +81,7 @@ def add_splits_parser(synth_subparsers) -> argparse.ArgumentParser:
   p.add_argument("--n-test", type=int, default=54,
                  help="MoCap-like test takes (default 54)")
   p.add_argument("--n-real", type=int, default=183,
-                 help="real-world-like test takes (default 183)")
+                 help="real-world-like test takes (default 183; 0 writes no real/)")
   p.add_argument("--size", type=int, default=64,
                  help="square image / flow size in pixels (default 64)")
   p.add_argument("--seed", type=int, default=0)
