@@ -59,6 +59,14 @@ def test_missing_runs_are_skipped_with_the_reason(tmp_path):
       methods.make_method(name, str(tmp_path / "none"))
 
 
+def test_the_no_camera_ablation_refuses_a_policy_that_reads_the_camera():
+  methods.load_plugins()
+  with pytest.raises(methods.MethodUnavailable, match="use_camera=true"):
+    methods.make_method("dyna-no-camera", km.DEFAULTS["kinpoly-dyna"])
+  m = methods.make_method("dyna-sl-only", km.DEFAULTS["kinpoly-dyna"])
+  assert m.simulated and m.table == "ablation"
+
+
 def test_fall_is_the_first_frame_with_the_head_below_half_a_metre(
     humanoid_scene):
   import mujoco

@@ -120,7 +120,16 @@ def _sl(name: str, with_uhc: bool):
   return factory
 
 
-def _dyna(name: str, table: str, description: str):
+def _without_camera(models) -> str | None:
+  if models.kin_cfg.use_camera:
+    return ("its policy reads the camera trajectory (use_camera=true); the "
+            "ablation needs a run trained with --set policy.use_camera=false")
+  return None
+
+
+def _dyna(name: str, table: str, description: str, check=None):
+  """A closed-loop method; check(models) -> a reason the run does not fit
+  the method, or None."""
   def factory(checkpoint: str | None):
     # pylint: disable=import-outside-toplevel
     from egokin import estimate
@@ -131,6 +140,10 @@ def _dyna(name: str, table: str, description: str):
       models = estimate.load_models(path)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
+    reason = check(models) if check else None
+    if reason:
+      raise methods.MethodUnavailable(f"{name}: the run at {path} does not "
+                                      f"fit: {reason}")
 
     def predict(inputs) -> dict[str, Any]:
       x = take_inputs(inputs)
@@ -156,6 +169,7 @@ def register_methods(register) -> None:
   register("dyna-sl-only", _dyna(
       "dyna-sl-only", "ablation", "Alg. 2 with the supervised updates only"))
   register("dyna-no-camera", _dyna(
-      "dyna-no-camera", "ablation", "Alg. 2 without the camera trajectory"))
+      "dyna-no-camera", "ablation", "Alg. 2 without the camera trajectory",
+      check=_without_camera))
   register("dyna-full", _dyna("dyna-full", "ablation",
                               "Alg. 2, full (as kinpoly-dyna)"))
