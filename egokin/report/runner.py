@@ -11,7 +11,8 @@ predicts every take; `egokin.evaluation.evaluate_take` scores it and
                    row, and the checkpoints the numbers came from
     report.md      Table 1 (main methods), Table 2 (ablations), per-class
                    success, the paper's Table 1 claims checked on these
-                   numbers (`report.claims`, when kinpoly-dyna ran), the
+                   numbers (`report.claims`, when kinpoly-dyna ran) and
+                   its Table 2 claims (when an ablation ran), the
                    skipped methods and why, links to the files
     report.html    the same, self-contained (relative links)
     plots/         success_<dataset>_<split>.png, curves_<run>.png
@@ -250,10 +251,13 @@ def run_report(out_dir: str, sources: Sequence[Source],
             "checkpoints": list(m.checkpoints), "summary":
             evaluation.summarize(good), "errors": len(rows) - len(good),
             "rows": rows, "videos": vids}
+      summaries = {n: r["summary"] for n, r in entry["methods"].items()}
+      sims = {n: status[n]["simulated"] for n in entry["methods"]}
       if claims.OURS in entry["methods"]:
-        entry["claims"] = claims.check_claims(
-            {n: r["summary"] for n, r in entry["methods"].items()},
-            {n: status[n]["simulated"] for n in entry["methods"]})
+        entry["claims"] = claims.check_claims(summaries, sims)
+      if any(status[n]["table"] == "ablation" for n in entry["methods"]):
+        entry["ablation_claims"] = claims.check_claims(
+            summaries, sims, claims.ABLATION_CLAIMS)
       entry["plot"] = _success_plot(out_dir, entry, status)
       results.append(entry)
   auto = [c for m in ready for c in m.checkpoints
@@ -311,6 +315,10 @@ def entry_tables(entry: dict, status: dict) -> list[tables.Table]:
   if entry.get("claims"):
     out.append(claims.claims_table(entry["claims"],
                                    f"The paper's claims: {where}"))
+  if entry.get("ablation_claims"):
+    out.append(claims.claims_table(
+        entry["ablation_claims"], f"The paper's ablation claims: {where}",
+        "Table 2"))
   return out
 
 
