@@ -402,6 +402,35 @@ def test_evaluate_rollouts(trained, dataset, cfg):
   assert 0 < float(ev["eval/mpjpe_mm"]) < 1000
 
 
+def test_evaluate_checkpoint_split_errors(dataset, tmp_path):
+  # Checked before any checkpoint is read (the path does not exist).
+  with pytest.raises(ValueError, match=r"<dataset>: no test split"):
+    sl.evaluate_checkpoint(str(tmp_path / "none"), dataset)
+  with pytest.raises(ValueError, match="split must be"):
+    sl.evaluate_checkpoint(str(tmp_path / "none"), dataset, "val")
+
+
+@pytest.mark.slow
+def test_eval_kinpoly_cli_equals_make_evaluate(trained, takes, cfg,
+                                               tmp_path, capsys):
+  run, state, _ = trained
+  path, out = str(tmp_path / "data.pkl"), str(tmp_path / "eval.json")
+  _write(takes, path)
+  assert cli.main(["eval", "kinpoly", "--checkpoint", run, "--data", path,
+                   "--split", "all", "--length", "30", "--json", out]) == 0
+  assert "MPJPE" in capsys.readouterr().out
+  got = json.load(open(out))
+  data = jax.tree.map(jnp.asarray, kd.load_kin_data(authors.AuthorsDataset(
+      takes=takes)))
+  want = sl.make_evaluate(cfg.policy)(state.params, kd.whole_takes(data, 30))
+  assert got["takes"] == len(takes) and got["length"] == 30
+  for k, v in want.items():
+    assert got[k] == pytest.approx(float(v), rel=1e-6), k
+  assert cli.main(["eval", "kinpoly", "--checkpoint", run, "--data",
+                   path]) == 2
+  assert "no test split" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_cli(takes, tmp_path, capsys):
   path = str(tmp_path / "data.pkl")

@@ -1,6 +1,9 @@
-"""`egokin eval uhc`: success rate and pose errors of a trained controller."""
+"""`egokin eval uhc`: success rate and pose errors of a trained controller;
+`egokin eval kinpoly`: a kinematic policy's held-out rollout errors."""
 
 from __future__ import annotations
+
+import sys
 
 
 def _eval_uhc(args) -> int:
@@ -27,6 +30,28 @@ def _eval_uhc(args) -> int:
   return 0
 
 
+def _eval_kinpoly(args) -> int:
+  from egokin.io import atomic_write_json
+  from egokin.train import kinpoly_sl
+  try:
+    result = kinpoly_sl.evaluate_checkpoint(args.checkpoint, args.data,
+                                            args.split, args.length)
+  except (FileNotFoundError, ValueError) as e:
+    print(f"egokin eval kinpoly: error: {e}", file=sys.stderr)
+    return 2
+  print(f"# kinematic policy {args.checkpoint} on {result['data']}, split "
+        f"{args.split}: {result['takes']} takes, first {result['length']} "
+        "frames, kinematic rollout from the ground-truth first pose (no "
+        "physics)")
+  print(f"MPJPE {result['eval/mpjpe_mm']:.1f} mm, global MPJPE "
+        f"{result['eval/global_mpjpe_mm']:.1f} mm, root position "
+        f"{100 * result['eval/root_pos_m']:.1f} cm, pi_init's first root "
+        f"{100 * result['eval/init_root_pos_m']:.1f} cm")
+  if args.json:
+    atomic_write_json(args.json, result)
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("eval", help="evaluate a trained stage")
   sub = p.add_subparsers(dest="eval_command", metavar="STAGE")
@@ -40,3 +65,14 @@ def register(subparsers) -> None:
   u.add_argument("--motions", help="motion library (default: the run's)")
   u.add_argument("--json", help="write the results here")
   u.set_defaults(func=_eval_uhc)
+  k = sub.add_parser("kinpoly", help="a kinematic policy's rollout errors")
+  k.add_argument("--checkpoint", required=True,
+                 help="sl or dyna run, or an `egokin export kinpoly` "
+                 "directory (e.g. assets/kinpoly/sl)")
+  k.add_argument("--data", required=True,
+                 help="dataset directory or authors' pickle")
+  k.add_argument("--split", default="test", choices=["test", "train", "all"])
+  k.add_argument("--length", type=int, default=None,
+                 help="frames per take (default the run's eval_length)")
+  k.add_argument("--json", help="write the results here")
+  k.set_defaults(func=_eval_kinpoly)

@@ -675,6 +675,49 @@ def load_kinpoly(run_dir: str
   return policy, restored[0].params, cfg
 
 
+def evaluate_checkpoint(path: str, dataset, split: str = "test",
+                        length: int | None = None) -> dict[str, Any]:
+  """The held-out rollout metrics of a kinematic policy (what a supervised
+  run writes to eval.json, `make_evaluate`) on a dataset's split.
+
+  Args:
+    path: an sl or dyna run, or an `export_kinpoly` directory.
+    dataset: a dataset directory, an authors' pickle or an AuthorsDataset.
+    split: "test", "train" or "all" (every take).
+    length: frames per take from the first (default the config's
+      eval_length; shorter takes are masked).
+
+  Returns:
+    {"checkpoint", "data", "split", "takes", "length", "eval/...": float}.
+
+  Raises:
+    ValueError: an unknown split, or a split the dataset does not have.
+  """
+  if split not in ("test", "train", "all"):
+    raise ValueError(f"split must be 'test', 'train' or 'all', got {split!r}")
+  ds, name = kd.open_dataset(dataset)
+  names = None if split == "all" else getattr(ds, split)
+  if names is not None and not names:
+    raise ValueError(f"{name}: no {split} split (its meta file lists no "
+                     f"{split} takes); use split 'all'")
+  if os.path.isfile(os.path.join(path, "dyna.json")):
+    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
+    policy, params, _ = kinpoly_dyna.load_dyna(path)
+    with open(os.path.join(path, "dyna.json"), encoding="utf-8") as f:
+      cfg = KinSLConfig.from_dict(json.load(f)["kinpoly_sl"], path)
+  else:
+    policy, params, cfg = load_kinpoly(path)
+  fdim = cfg.policy.feature_dim if cfg.policy.use_features else None
+  data = kd.load_kin_data(ds, names, camera_key=cfg.camera_key,
+                          feature_dim=fdim, source_name=name)
+  length = int(length or cfg.eval_length)
+  windows = kd.whole_takes(jax.tree.map(jnp.asarray, data), length)
+  metrics = make_evaluate(policy.cfg)(params, windows)
+  return {"checkpoint": path, "data": name, "split": split,
+          "takes": int(np.asarray(data.length).shape[0]), "length": length,
+          **{k: float(v) for k, v in metrics.items()}}
+
+
 def run_stage(run_dir: str) -> str:
   """"sl" or "dyna": the stage of a kinematic-policy run (a dyna run has
   dyna.json) or of an `export_kinpoly` directory (its export.json)."""
