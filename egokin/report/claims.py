@@ -78,9 +78,8 @@ _TABLE2 = {"sl+uhc": ("73.2%", "0.611", "4.234", "1.986"),
            "dyna-no-camera": ("54.1%", "1.129", "7.070", "5.346")}
 _R4 = ("92.3%", "0.476", "2.742", "1.229")
 ABLATION_CLAIMS = tuple(
-    Claim(key, other, f"{full} vs {theirs}" + ("" if key == "success_rate"
-                                               or key == "cam_error"
-                                               else " mm"),
+    Claim(key, other, f"{full} vs {theirs}" + (
+        " mm" if key in ("foot_skating", "penetration") else ""),
           higher_is_better=key == "success_rate", ours=FULL)
     for other, row in _TABLE2.items()
     for key, full, theirs in zip(
