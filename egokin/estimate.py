@@ -94,11 +94,7 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
     raise FileNotFoundError(f"{kinpoly}: no kinematic-policy run (train one "
                             "with `egokin train kinpoly`)")
   stage = kinpoly_sl.run_stage(kinpoly)
-  if os.path.isfile(os.path.join(kinpoly, "dyna.json")):  # a dyna run
-    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
-    policy, params, _ = kinpoly_dyna.load_dyna(kinpoly)
-  else:  # an sl run, or an export of either (`egokin export kinpoly`)
-    policy, params, _ = kinpoly_sl.load_kinpoly(kinpoly)
+  policy, params, _ = kinpoly_sl.load_policy(kinpoly)
   controller = load_uhc(uhc)
   return Models(policy=policy, params=params, uhc=controller,
                 source={"kinpoly": os.path.abspath(kinpoly), "stage": stage,

@@ -243,12 +243,22 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   from egokin.io import atomic_write_json
   atomic_write_json(str(tmp_path / "a" / "dyna.json"),
                     {"kinpoly_sl": sl_cfg.to_dict()})
-  _, loaded, loaded_cfg = kdyna.load_dyna(str(tmp_path / "a"))
-  assert loaded_cfg == cfg
+  _, loaded, loaded_sl, loaded_cfg = kdyna.load_dyna(str(tmp_path / "a"))
+  assert loaded_cfg == cfg and loaded_sl == sl_cfg
   want, got = jax.tree.leaves(ts_full.params), jax.tree.leaves(loaded)
   assert len(want) == len(got)
   for a, b in zip(want, got):
     np.testing.assert_array_equal(a, b)
+  # load_policy reads the run and its export alike (the supervised config
+  # from dyna.json, the stage from export.json).
+  exported = str(tmp_path / "export")
+  assert kinpoly_sl.export_kinpoly(str(tmp_path / "a"), exported)["stage"] \
+      == "dyna"
+  for path in (str(tmp_path / "a"), exported):
+    _, got, got_sl = kinpoly_sl.load_policy(path)
+    assert got_sl == sl_cfg
+    for a, b in zip(want, jax.tree.leaves(got)):
+      np.testing.assert_array_equal(a, b)
   # Estimation: the same take on MJX (batched) and C MuJoCo.
   models = estimate.Models(policy=policy, params=params, uhc=uhc, source={})
   n = 8

@@ -380,7 +380,7 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
   from egokin.train.loop import train
   env, policy, params, sl_cfg, data = build(dataset, sl_run, cfg, uhc_path)
   os.makedirs(out_dir, exist_ok=True)
-  atomic_write_json(os.path.join(out_dir, "dyna.json"), {
+  atomic_write_json(os.path.join(out_dir, kinpoly_sl.DYNA_META), {
       "sl_run": os.path.abspath(sl_run),
       "uhc": os.path.abspath(uhc_path) if uhc_path else "assets/uhc",
       "dataset": str(dataset) if isinstance(dataset, (str, os.PathLike))
@@ -395,11 +395,13 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
 
 
 def load_dyna(run_dir: str):
-  """(policy, params, DynaTrainConfig) of a dyna run's newest checkpoint."""
+  """(policy, params, KinSLConfig, DynaTrainConfig) of a dyna run's newest
+  checkpoint: the supervised config is the one the run started from
+  (dyna.json), the policy is built from it."""
   import json  # pylint: disable=import-outside-toplevel
   import os  # pylint: disable=import-outside-toplevel
   from egokin.train.checkpoint import Checkpointer
-  with open(os.path.join(run_dir, "dyna.json")) as f:
+  with open(os.path.join(run_dir, kinpoly_sl.DYNA_META)) as f:
     meta = json.load(f)
   sl_cfg = kinpoly_sl.KinSLConfig.from_dict(meta["kinpoly_sl"], run_dir)
   policy = kin.make_kinematic_policy(sl_cfg.policy)
@@ -412,4 +414,4 @@ def load_dyna(run_dir: str):
   finally:
     ckpt.close()
   cfg = DynaTrainConfig.from_dict(config, run_dir)
-  return policy, state["params"], cfg
+  return policy, state["params"], sl_cfg, cfg

@@ -537,6 +537,12 @@ class RunProgress:
     self._rows.close()
 
 
+def feature_width(cfg: KinSLConfig) -> int | None:
+  """The per-frame feature width the policy of `cfg` reads from a dataset
+  (None: it reads no features)."""
+  return cfg.policy.feature_dim if cfg.policy.use_features else None
+
+
 def load_train_test(dataset, cfg: KinSLConfig
                     ) -> tuple[kd.KinData, kd.KinData | None]:
   """(train data, held-out data or None) of a path / AuthorsDataset /
@@ -545,9 +551,9 @@ def load_train_test(dataset, cfg: KinSLConfig
   if isinstance(dataset, kd.KinData):
     return dataset, None
   dataset, name = kd.open_dataset(dataset)
-  fdim = cfg.policy.feature_dim if cfg.policy.use_features else None
   load = functools.partial(kd.load_kin_data, dataset, source_name=name,
-                           camera_key=cfg.camera_key, feature_dim=fdim)
+                           camera_key=cfg.camera_key,
+                           feature_dim=feature_width(cfg))
   train = load(dataset.train or None)
   return train, (load(dataset.test) if dataset.test else None)
 
@@ -655,6 +661,7 @@ def train_sl(dataset, cfg: KinSLConfig, out_dir: str, resume=None,
 
 EXPORT_FILE = "kinpoly.npz"  # an exported policy's weights
 EXPORT_META = "export.json"  # its stage and provenance
+DYNA_META = "dyna.json"  # a dyna run: its supervised config and source
 EXPORT_FORMAT = 1
 
 
@@ -673,6 +680,19 @@ def load_kinpoly(run_dir: str
     raise FileNotFoundError(f"{run_dir}: no kinematic-policy checkpoint "
                             "(ckpt_<step>/)")
   return policy, restored[0].params, cfg
+
+
+def load_policy(path: str
+                ) -> tuple[kin.KinematicPolicy, Any, KinSLConfig]:
+  """(policy, params, KinSLConfig) of any kinematic-policy directory: an sl
+  run, a dyna run (its newest checkpoint, with the supervised config it
+  started from) or an `export_kinpoly` export of either. `load_kinpoly`
+  reads sl runs and exports only."""
+  if os.path.isfile(os.path.join(path, DYNA_META)):
+    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
+    policy, params, cfg, _ = kinpoly_dyna.load_dyna(path)
+    return policy, params, cfg
+  return load_kinpoly(path)
 
 
 def evaluate_checkpoint(path: str, dataset, split: str = "test",
@@ -700,16 +720,9 @@ def evaluate_checkpoint(path: str, dataset, split: str = "test",
   if names is not None and not names:
     raise ValueError(f"{name}: no {split} split (its meta file lists no "
                      f"{split} takes); use split 'all'")
-  if os.path.isfile(os.path.join(path, "dyna.json")):
-    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
-    policy, params, _ = kinpoly_dyna.load_dyna(path)
-    with open(os.path.join(path, "dyna.json"), encoding="utf-8") as f:
-      cfg = KinSLConfig.from_dict(json.load(f)["kinpoly_sl"], path)
-  else:
-    policy, params, cfg = load_kinpoly(path)
-  fdim = cfg.policy.feature_dim if cfg.policy.use_features else None
+  policy, params, cfg = load_policy(path)
   data = kd.load_kin_data(ds, names, camera_key=cfg.camera_key,
-                          feature_dim=fdim, source_name=name)
+                          feature_dim=feature_width(cfg), source_name=name)
   length = int(length or cfg.eval_length)
   windows = kd.whole_takes(jax.tree.map(jnp.asarray, data), length)
   metrics = make_evaluate(policy.cfg)(params, windows)
@@ -725,7 +738,7 @@ def run_stage(run_dir: str) -> str:
   if os.path.isfile(meta):
     with open(meta) as f:
       return json.load(f).get("stage", "sl")
-  return "dyna" if os.path.isfile(os.path.join(run_dir, "dyna.json")) \
+  return "dyna" if os.path.isfile(os.path.join(run_dir, DYNA_META)) \
       else "sl"
 
 
@@ -745,13 +758,7 @@ def export_kinpoly(run_dir: str, out_dir: str) -> dict:
   `load_kinpoly(OUT)` and `egokin.estimate.load_models(OUT)` read it.
   Returns the export.json contents."""
   stage = run_stage(run_dir)
-  if os.path.isfile(os.path.join(run_dir, "dyna.json")):  # a dyna run
-    from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
-    _, params, _ = kinpoly_dyna.load_dyna(run_dir)
-    with open(os.path.join(run_dir, "dyna.json")) as f:
-      cfg = KinSLConfig.from_dict(json.load(f)["kinpoly_sl"], run_dir)
-  else:
-    _, params, cfg = load_kinpoly(run_dir)
+  _, params, cfg = load_policy(run_dir)
   os.makedirs(out_dir, exist_ok=True)
   weights = named_leaves(jax.device_get(params))
   eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE),
