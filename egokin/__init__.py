@@ -49,6 +49,8 @@ _LAZY = {
     "train_kinpoly": "egokin.train.kinpoly_sl:train_sl",
     "train_kinpoly_dyna": "egokin.train.kinpoly_dyna:train_dyna",
     "train_posereg": "egokin.train.posereg:train",
+    "load_kinpoly_policy": "egokin.train.kinpoly_sl:load_policy",
+    "evaluate_kinpoly": "egokin.train.kinpoly_sl:evaluate_checkpoint",
     # Evaluation, reports, estimation.
     "compute_metrics": "egokin.metrics:compute_all",
     "EvalConfig": "egokin.evaluation", "evaluate_take": "egokin.evaluation",

@@ -34,3 +34,10 @@ def test_lazy_names_resolve():
   assert egokin.train_uhc.__module__ == "egokin.train.uhc"
   with pytest.raises(AttributeError, match="no attribute 'nope'"):
     egokin.nope  # noqa: B018
+  # Every listed name resolves to the attribute its module defines.
+  for name, spec in egokin._LAZY.items():  # pylint: disable=protected-access
+    module, _, attr = spec.partition(":")
+    value = getattr(egokin, name)
+    assert value is getattr(importlib.import_module(module), attr or name)
+    assert callable(value), name
+  assert egokin.load_kinpoly_policy.__name__ == "load_policy"
