@@ -27,7 +27,10 @@ loses balance lies on the floor for the rest of the take. Both backends say
 so without the ground truth: `fell` is True and `fall_frame` the first frame
 where the simulated head is below `FALL_HEAD_HEIGHT` (0.5 m; a seated
 wearer's head is about 1 m up, a fallen one's under 0.4 m). The evaluation
-counts a fall as a failed interaction (S_inter, FACTS "Metrics").
+counts a fall as a failed interaction (S_inter, FACTS "Metrics"). A C MuJoCo
+simulation that diverges (a non-finite state) is a fall too: `estimate_take`
+stops there, holds the last finite frame and says where ("diverged"), so a
+report counts the take as failed instead of losing it.
 """
 
 from __future__ import annotations
@@ -251,7 +254,9 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     force in the heading frame: replayed from qpos0 through
     `physics.mujoco_policy_step` they give `qpos` again), "head_height": (T,)
     the simulated head's height, "fell": bool, "fall_frame": int or None
-    (module doc)}.
+    (module doc), "diverged": the first frame whose simulated state was not
+    finite, or None: a fall; from there on the arrays hold the last finite
+    frame and the controls are zero (never NaN)}.
   """
   inputs = {k: np.asarray(v) for k, v in inputs.items()}
   n = int(np.asarray(inputs["cam_pose"]).shape[0])
@@ -279,6 +284,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   dev_inputs = device_inputs(models, inputs)
   gh = _recurrent_terms(packed[0], carry)
   t_policy = t_physics = 0.0
+  diverged = None
   for t in frames:
     t0 = time.perf_counter()
     qv = np.concatenate([d.qpos[:C.NQ], d.qvel[:C.NV]]).astype(np.float32)
@@ -294,9 +300,11 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     t1 = time.perf_counter()
     physics.mujoco_policy_step(m, d, ctrl[t], wrench[t], root_body=root)
     t_policy, t_physics = t_policy + t1 - t0, t_physics + time.perf_counter() - t1
-    if not np.all(np.isfinite(d.qpos)):
-      raise FloatingPointError(f"estimate_take: the simulation diverged at "
-                               f"frame {t + 1}")
+    if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+      diverged = t + 1  # a fall: the last finite state held from here
+      ctrl[t:], wrench[t:] = 0.0, 0.0
+      qpos[t + 1:], target[t + 1:], obj[t + 1:] = qpos[t], target[t], obj[t]
+      break
     qpos[t + 1], target[t + 1] = d.qpos[:C.NQ], tgt
     obj[t + 1] = _object_pose(m, d, scene, name)
   if timings is not None:
@@ -304,10 +312,13 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     timings["physics"] = timings.get("physics", 0.0) + t_physics
   head_z = head_heights(qpos)
   fall = first_fall(head_z)
+  if diverged is not None and (fall is None or diverged < fall):
+    fall = diverged
   return {"qpos": qpos, "target": target, "obj_pose": obj,
           "object": name or "", "ctrl": ctrl, "wrench": wrench,
           "head_height": head_z,
-          "fell": fall is not None, "fall_frame": fall}
+          "fell": fall is not None, "fall_frame": fall,
+          "diverged": diverged}
 
 
 def _start(scene, name: str | None, qpos0: np.ndarray, inputs) -> mujoco.MjData:

@@ -101,3 +101,29 @@ def test_estimate_pads_takes_to_shared_lengths():
   again = estimate.replay(scene, {k: v[:20] for k, v in inputs.items()}, q0,
                           longer["ctrl"], longer["wrench"])
   np.testing.assert_array_equal(again, longer["qpos"])
+  # A simulation that diverges at frame 5 is a fall there: the frames
+  # before it are the loop's own, the last finite one is held after it, the
+  # controls from the diverging step on are zero, and nothing is NaN.
+  real_step = estimate.physics.mujoco_policy_step
+  calls = []
+
+  def diverging_step(m, d, *args, **kwargs):
+    real_step(m, d, *args, **kwargs)
+    calls.append(1)
+    if len(calls) == 5:
+      d.qpos[2] = np.nan
+
+  estimate.physics.mujoco_policy_step = diverging_step
+  try:
+    bad = run(20)
+  finally:
+    estimate.physics.mujoco_policy_step = real_step
+  assert bad["diverged"] == 5 and bad["fell"] and bad["fall_frame"] == 5
+  assert longer["diverged"] is None
+  np.testing.assert_array_equal(bad["qpos"][:5], longer["qpos"][:5])
+  np.testing.assert_array_equal(bad["qpos"][5:], np.repeat(
+      longer["qpos"][4:5], 15, 0))
+  assert np.all(bad["ctrl"][4:] == 0) and np.all(bad["wrench"][4:] == 0)
+  np.testing.assert_array_equal(bad["ctrl"][:4], longer["ctrl"][:4])
+  assert all(np.all(np.isfinite(bad[k])) for k in
+             ("qpos", "target", "obj_pose", "ctrl", "wrench", "head_height"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 def _estimate(args) -> int:
   import json
+  import sys
   import time
 
   import numpy as np
@@ -38,6 +39,14 @@ def _estimate(args) -> int:
   atomic_save_npz(args.out, **arrays)
   print(f"egokin estimate: {q.shape[0]} frames -> {args.out} "
         f"({time.perf_counter() - t0:.1f} s; models {result['models']})")
+  if result.get("diverged") is not None:
+    print(f"egokin estimate: the simulation diverged at frame "
+          f"{result['diverged']}; its last finite frame is held from there",
+          file=sys.stderr)
+  elif result.get("fell"):
+    print(f"egokin estimate: the humanoid fell at frame "
+          f"{result['fall_frame']} (its head below "
+          f"{estimate.FALL_HEAD_HEIGHT} m)", file=sys.stderr)
   return 0
 
 
