@@ -13,8 +13,9 @@ optionally, the predicted pose of the take's object into the paper's numbers
   accel_error   E_acc, mm / frame^2
   foot_skating  FS of the prediction, mm (foot_skating_gt: of the ground truth)
   penetration   PT, humanoid-vs-scene penetration beyond 5 mm, mm / frame
-  success       S_inter of the take's action (sit / push / avoid / step), or
-                None for plain locomotion and where it cannot be measured
+  success       S_inter of the take's action (sit / push / avoid / step); of
+                a plain locomotion take, no fall and no reset (simulated
+                methods only); None where it cannot be measured
 
 One C MuJoCo pass does the scene work: per frame the predicted qpos and object
 pose are written into the take's scene (`egokin.model.build_scene` with the
@@ -38,7 +39,11 @@ avoid = no humanoid-obstacle touch and a final head position error < 0.5 m;
 step = a foot (ankle or toe body) touches the platform and the pelvis rises
 > 0.1 m above its first frame. A fall (`fell=True`) or any fail-safe reset
 (`resets > 0`) makes it a failure. `fell=None` means the method does not
-simulate (kinematic methods), read as no fall.
+simulate (kinematic methods), read as no fall. A take without an interaction
+(locomotion) succeeds when a simulated humanoid neither fell nor was reset,
+as in the authors' evaluation, and counts in S_inter like any other (the
+paper's overall rates are over every take: EgoPose's real-world 9.3% is
+above each of its per-class rates); a kinematic method gets None there.
 
 Object poses. `pred_obj_pose` is the object's pose per frame as the method
 placed it (for a simulated method: where the simulator had it). Static objects
@@ -72,6 +77,8 @@ from egokin.observe.render import set_frame
 METRIC_KEYS = ("root_error", "cam_error", "mpjpe", "global_mpjpe",
                "accel_error", "foot_skating", "foot_skating_gt", "penetration")
 SIT_BODIES = ("Pelvis", "L_Hip", "R_Hip", "Torso")
+LOCOMOTION = C.LOCOMOTION  # the per-class key of the takes without an action
+SUCCESS_CLASSES = C.SUCCESS_CLASSES
 FOOT_BODIES = ("L_Ankle", "L_Toe", "R_Ankle", "R_Toe")
 _OBJECT_OF_ACTION = {o.action: o.name for o in objs.OBJECTS.values()}
 _OBJECT_OF_CLASS = {o.class_id: o.name for o in objs.OBJECTS.values()}
@@ -255,10 +262,11 @@ def _head(body_pos: np.ndarray, body_quat: np.ndarray) -> np.ndarray:
 
 
 def _interaction(gt: GroundTruth, sig: FrameSignals, pred_qpos, box_pose,
-                 failed: bool) -> tuple[bool | None, dict[str, Any]]:
+                 failed: bool, simulated: bool
+                 ) -> tuple[bool | None, dict[str, Any]]:
   """(success or None, the signals it was decided on)."""
-  if gt.action is None:
-    return None, {}
+  if gt.action is None:  # locomotion: it stayed up (simulated methods only)
+    return (not failed if simulated else None), {}
   if gt.action == "sit":
     info = {"touch_frames": int(sig.sit_touch.sum())}
     ok = metrics.sit_success(sig.sit_touch, failed)
@@ -329,7 +337,8 @@ def evaluate_take(pred_qpos, take: Mapping[str, Any],
       {"root": gt.qpos[:, :7], "head": gt.head_pose,
        "jpos": kinematics.to_smpl_order(gt_pos)})
   failed = bool(fell) or int(resets) > 0
-  success, info = _interaction(gt, sig, pred_qpos, box_pose, failed)
+  success, info = _interaction(gt, sig, pred_qpos, box_pose, failed,
+                               simulated=fell is not None or int(resets) > 0)
   row = {k: pose[k] for k in METRIC_KEYS if k in pose}
   row["penetration"] = float(metrics.penetration(sig.depths))
   row.update(success=success, action=gt.action, object=gt.object, frames=n,
@@ -379,7 +388,8 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     if none), "success_rate": S_inter over the takes with a success value
     (None if none), "interaction_takes": their number, "falls": takes
     whose humanoid fell, "per_class":
-    {action: {"takes", "success_rate"}} for each action present}.
+    {class: {"takes", "success_rate"}} for each of `SUCCESS_CLASSES`
+    present (LOCOMOTION: the takes without an action)}.
   """
   out: dict[str, Any] = {"takes": len(rows)}
   for k in METRIC_KEYS:
@@ -389,8 +399,9 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
   out["interaction_takes"] = len(judged)
   out["success_rate"] = _mean(float(r["success"]) for r in judged)
   per_class = {}
-  for action in C.ACTIONS:
-    of = [r for r in rows if r.get("action") == action]
+  for action in SUCCESS_CLASSES:
+    want = None if action == LOCOMOTION else action
+    of = [r for r in rows if r.get("action", "") == want]
     if of:
       ok = [float(r["success"]) for r in of if r.get("success") is not None]
       per_class[action] = {"takes": len(of), "success_rate": _mean(ok)}

@@ -78,6 +78,10 @@ def test_identical_prediction_gives_zero_errors():
   assert row["foot_skating"] > 0  # the feet slide 3 cm a frame on the floor
   assert row["success"] is None and row["action"] is None
   assert row["frames"] == T and row["fell"] is None and row["resets"] == 0
+  # Locomotion, simulated: a success unless the humanoid fell or was reset.
+  assert evaluation.evaluate_take(q, take, fell=False)["success"] is True
+  assert evaluation.evaluate_take(q, take, fell=True)["success"] is False
+  assert evaluation.evaluate_take(q, take, resets=2)["success"] is False
 
 
 def test_offset_prediction_errors():
@@ -231,15 +235,22 @@ def test_summarize():
       {"mpjpe": 60.0, "penetration": 0.0, "action": None, "success": None},
       {"mpjpe": 40.0, "penetration": 0.0, "action": "step", "success": True,
        "fell": False},
+      {"mpjpe": 50.0, "penetration": 0.0, "action": None, "success": True,
+       "fell": False},
+      {"take": "broken", "error": "FloatingPointError: ..."},
   ]
   rows[1]["fell"] = True
-  s = evaluation.summarize(rows)
-  assert s["takes"] == 5 and s["mpjpe"] == pytest.approx(32.0)
-  assert s["penetration"] == pytest.approx(1.2)
+  s = evaluation.summarize(rows[:-1])
+  assert s["takes"] == 6 and s["mpjpe"] == pytest.approx(35.0)
+  assert s["penetration"] == pytest.approx(1.0)
   assert s["root_error"] is None  # no row has it
-  assert s["interaction_takes"] == 3 and s["falls"] == 1
-  assert s["success_rate"] == pytest.approx(2 / 3)
-  assert s["per_class"] == {
+  assert s["interaction_takes"] == 4 and s["falls"] == 1
+  assert s["success_rate"] == pytest.approx(3 / 4)  # locomotion counts
+  expected = {
       "sit": {"takes": 2, "success_rate": 0.5},
       "push": {"takes": 1, "success_rate": None},
-      "step": {"takes": 1, "success_rate": 1.0}}
+      "step": {"takes": 1, "success_rate": 1.0},
+      "locomotion": {"takes": 2, "success_rate": 1.0}}
+  assert s["per_class"] == expected
+  # An error row (no "action") is in no class.
+  assert evaluation.summarize(rows)["per_class"] == expected

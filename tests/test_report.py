@@ -113,7 +113,8 @@ def test_table1_markdown_and_html():
   assert "<caption>Table 1: x</caption>" in html
   assert html.count("<tr>") == 3 and "<td>40.4</td>" in html
   per = tables.to_markdown(tables.per_class_table(rows, "per class"))
-  assert "| kinpoly | 50.0 (2) | - | - | - | 50.0 |" in per
+  assert "| kinpoly | 50.0 (2) | - | - | - | - | 50.0 |" in per
+  assert "| locomotion (%) | all (%) |" in per
   assert "| posereg | - | - | - | - | - |" in per
 
 

@@ -150,3 +150,6 @@ TOE_IDS = (MJ_NAMES.index("L_Toe"), MJ_NAMES.index("R_Toe"))
 
 # Action classes: index in the 4-way one-hot (none = all zeros).
 ACTIONS = ("sit", "push", "avoid", "step")
+# S_inter's classes: the actions and the takes without one (success: no fall).
+LOCOMOTION = "locomotion"
+SUCCESS_CLASSES = ACTIONS + (LOCOMOTION,)

@@ -119,7 +119,7 @@ def success_bars(per_method: Mapping[str, Mapping[str, Any]], out_png: str,
     out_png: where to write.
   """
   plt = pyplot()
-  actions = [a for a in C.ACTIONS if any(
+  actions = [a for a in C.SUCCESS_CLASSES if any(
       a in s.get("per_class", {}) for s in per_method.values())]
   fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(actions) + 2), 3.2))
   width = 0.8 / max(len(per_method), 1)

@@ -305,8 +305,8 @@ def entry_tables(entry: dict, status: dict) -> list[tables.Table]:
                                              st["simulated"]))
   out = [tables.results_table(
       rows["main"], f"Table 1: {where}",
-      "S_inter: success of the takes with an interaction; '-': not "
-      "simulated or not measurable. E_root / E_cam unitless; FS, PT in mm.")]
+      "S_inter: success over the takes (one without an interaction: no "
+      "fall, no reset); '-': not simulated or not measurable. E_root / E_cam unitless; FS, PT in mm.")]
   if rows["ablation"]:
     out.append(tables.results_table(rows["ablation"],
                                      f"Table 2 (ablations): {where}"))

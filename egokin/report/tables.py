@@ -73,12 +73,13 @@ def results_table(rows: Sequence[TableRow], title: str,
 
 def per_class_table(rows: Sequence[TableRow], title: str) -> Table:
   """Success rate (%) per action class, with the number of takes."""
-  header = ("Method",) + tuple(f"{a} (%)" for a in C.ACTIONS) + ("all (%)",)
+  header = ("Method",) + tuple(f"{a} (%)" for a in C.SUCCESS_CLASSES) + (
+      "all (%)",)
   body = []
   for r in rows:
     per = r.summary.get("per_class", {})
     cells = [r.method]
-    for a in C.ACTIONS:
+    for a in C.SUCCESS_CLASSES:
       c = per.get(a)
       if c is None or c.get("success_rate") is None or not r.simulated:
         cells.append(MISSING)
