@@ -94,6 +94,28 @@ def test_gaussian_log_prob_matches_scipy():
   np.testing.assert_allclose(got, want, rtol=1e-5)
 
 
+def test_supervised_update_moves_only_its_model():
+  """After a pi_step step, a pi_init step leaves pi_step bit for bit (one
+  Adam over both would move it on its momentum), and vice versa; each step
+  is Adam's first step on its own state (-lr * sign(g))."""
+  import optax  # pylint: disable=import-outside-toplevel
+  opt = optax.adam(0.1)
+  params = {"step": {"w": jnp.array([1.0, 2.0])},
+            "init": {"w": jnp.array([3.0])}}
+  states = {k: opt.init(params[k]) for k in params}
+  loss_step = lambda p: (jnp.sum(p["step"]["w"] ** 2) + jnp.sum(p["init"]["w"]), {})  # noqa: E731
+  loss_init = lambda p: (jnp.sum(p["init"]["w"] ** 2) + jnp.sum(p["step"]["w"]), {})  # noqa: E731
+  (p1, s1), loss, _ = kdyna.supervised_update(opt, params, states, "step",
+                                              loss_step)
+  assert float(loss) == pytest.approx(1.0 + 4.0 + 3.0)
+  np.testing.assert_allclose(p1["step"]["w"], [0.9, 1.9], atol=1e-6)
+  assert p1["init"] is params["init"] and s1["init"] is states["init"]
+  (p2, s2), _, _ = kdyna.supervised_update(opt, p1, s1, "init", loss_init)
+  np.testing.assert_array_equal(p2["step"]["w"], p1["step"]["w"])
+  np.testing.assert_allclose(p2["init"]["w"], [2.9], atol=1e-6)
+  assert s2["step"] is s1["step"]
+
+
 def test_visited_sl_loss_hand_values(setup):
   lib = setup[0]
   q = lib.qpos[0, 10:13]
@@ -298,7 +320,7 @@ def test_tiny_cpu_run_learns(setup, tmp_path):
                                *kinpoly_sl.fit_input_stats(policy, data))
   sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
   cfg = kdyna.DynaTrainConfig(num_envs=8, unroll_length=10, num_minibatches=2,
-                              ppo_epochs=2, sl_epochs=2, init_batch=4,
+                              ppo_epochs=2, sl_epochs=4, init_batch=4,
                               init_length=10, value_hidden_sizes=(16,),
                               policy_lr=3e-4, sl_lr=3e-3, value_lr=1e-3,
                               total_iterations=40, checkpoint_every=40,

@@ -23,6 +23,7 @@ metrics.jsonl, orbax checkpoints, exact resume, SIGINT / SIGTERM).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -121,7 +122,7 @@ class DynaTrainState:
   value_params: Any
   opt_policy: Any
   opt_value: Any
-  opt_sl: Any
+  opt_sl: Any  # {'step': ..., 'init': ...}: one Adam state per model
   env_state: Any  # batched DynaEnv State
   carry: jnp.ndarray  # (num_envs, H) GRU state of each env's pi_step
   key: jax.Array
@@ -192,11 +193,26 @@ def make_train_state(key, env: DynaEnv, policy, params,
       params=params, value_params=value_params,
       opt_policy=_adam(cfg.policy_lr, cfg.max_grad_norm).init(params["step"]),
       opt_value=_adam(cfg.value_lr, cfg.max_grad_norm).init(value_params),
-      opt_sl=_adam(cfg.sl_lr, cfg.max_grad_norm).init(params),
+      opt_sl={part: _adam(cfg.sl_lr, cfg.max_grad_norm).init(params[part])
+              for part in ("step", "init")},
       env_state=env_state, carry=jnp.asarray(carry), key=k_run,
       iteration=jnp.zeros((), jnp.int32),
       episode_return=jnp.zeros(cfg.num_envs),
       episode_length=jnp.zeros(cfg.num_envs))
+
+
+def supervised_update(opt, params, opt_states, part: str, loss_fn):
+  """One supervised step of one model of the kinematic policy (`part`:
+  "step" or "init"): loss_fn(params) -> (loss, terms) differentiated with
+  respect to params[part] only, which `opt` updates with its own state
+  opt_states[part]. (One Adam over the whole tree would move the other model
+  too: its zero gradient still applies its stale momentum.) Returns
+  ((params, opt_states), loss, terms)."""
+  (loss, terms), g = jax.value_and_grad(
+      lambda q: loss_fn({**params, part: q}), has_aux=True)(params[part])
+  u, state = opt.update(g, opt_states[part], params[part])
+  return ({**params, part: optax.apply_updates(params[part], u)},
+          {**opt_states, part: state}), loss, terms
 
 
 def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
@@ -271,20 +287,18 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
     return (optax.apply_updates(step_params, u_p),
             optax.apply_updates(vp, u_v), o_p, o_v, params), m
 
+  sl_update = functools.partial(supervised_update, opt_s)
+
   def sl_mb(c, mb):
-    params, o_s = c
     def loss_fn(p):
       loss, terms = compute_visited_sl_loss(policy, p, mb["carry"], mb["obs"],
                                             mb["qpos"], mb["gt_next"],
                                             weights)
       return cfg.sl_weight * loss, terms
-    (loss, terms), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
-    u, o_s = opt_s.update(g, o_s, params)
-    return (optax.apply_updates(params, u), o_s), {
-        "sl/loss": loss, **{f"sl/{k}": v for k, v in terms.items()}}
+    c, loss, terms = sl_update(*c, "step", loss_fn)
+    return c, {"sl/loss": loss, **{f"sl/{k}": v for k, v in terms.items()}}
 
   def init_step(c, k):
-    params, o_s = c
     w = kd.sample_windows(k, data, cfg.init_batch, cfg.init_length)
 
     def loss_fn(p):
@@ -292,10 +306,9 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
           p, w.inputs, w.mask)
       return kinpoly_sl.compute_init_loss(q0, v0, w.qpos[:, 0], w.qvel[:, 0],
                                           weights)
-    (loss, terms), g = jax.value_and_grad(loss_fn, has_aux=True)(params)
-    u, o_s = opt_s.update(g, o_s, params)
-    return (optax.apply_updates(params, u), o_s), {
-        "init/loss": loss, **{f"init/{k}": v for k, v in terms.items()}}
+    c, loss, terms = sl_update(*c, "init", loss_fn)
+    return c, {"init/loss": loss,
+               **{f"init/{k}": v for k, v in terms.items()}}
 
   def train_step(ts: DynaTrainState):
     key, k_roll, k_ppo, k_sl, k_init = jax.random.split(ts.key, 5)
