@@ -167,6 +167,29 @@ def test_reward_terms_hand_values(setup):
   w = np.array([0.15, 0.15, 0.2, 0.2, 0.2, 0.1])
   t = np.array([np.exp(-0.45), 1, 1, 1, np.exp(-0.5), 1])
   np.testing.assert_allclose(r, (w * t).sum() / w.sum(), rtol=1e-4)
+  # The simulated body turned 0.1 rad about the vertical at its root (scipy
+  # composes the root rotation), the kinematic target left at the ground
+  # truth: every body's world rotation is 0.1 rad off both, so the two
+  # rotation terms are exp(-k 0.01) and the kinematic one is against the
+  # target (a target turned with the body scores 1).
+  from scipy.spatial.transform import Rotation  # pylint: disable=import-outside-toplevel
+  root = Rotation.from_quat(np.roll(np.asarray(gt_q[3:7]), -1))
+  turned_root = Rotation.from_euler("z", 0.1) * root
+  turned = gt_q.at[3:7].set(np.roll(turned_root.as_quat(), 1))
+  _, terms, _ = env.reward(turned, gt_v, gt_q, clip, frame)
+  np.testing.assert_allclose(terms["head_orientation"], np.exp(-45 * 0.01),
+                             rtol=1e-3)
+  np.testing.assert_allclose(terms["kin_body_rotation"], np.exp(-50 * 0.01),
+                             rtol=1e-3)
+  _, terms, _ = env.reward(turned, gt_v, turned, clip, frame)
+  np.testing.assert_allclose(terms["kin_body_rotation"], 1.0, atol=1e-5)
+  assert float(terms["head_orientation"]) < 0.7  # still against the truth
+  # Every angular velocity (root and joints, qvel[3:], 72 entries) 0.1 rad/s
+  # off the ground truth's; the linear root velocity is not in the term.
+  fast = gt_v.at[3:].add(0.1).at[:3].add(1.0)
+  _, terms, _ = env.reward(gt_q, fast, gt_q, clip, frame)
+  np.testing.assert_allclose(terms["gt_angular_velocity"],
+                             np.exp(-0.005 * 72 * 0.01), rtol=1e-4)
 
 
 def test_observation_is_t_ac_of_the_simulated_state(setup):
