@@ -28,8 +28,10 @@ so without the ground truth: `fell` is True and `fall_frame` the first frame
 where the simulated head is below `FALL_HEAD_HEIGHT` (0.5 m; a seated
 wearer's head is about 1 m up, a fallen one's under 0.4 m). The evaluation
 counts a fall as a failed interaction (S_inter, FACTS "Metrics"). A C MuJoCo
-simulation that diverges (a non-finite state) is a fall too: `estimate_take`
-stops there, holds the last finite frame and says where ("diverged"), so a
+simulation that diverges (`physics.diverged_np`: a non-finite state, or a
+velocity above `physics.MAX_ABS_QVEL`, the rule of the MJX envs) is a fall
+too: `estimate_take` stops there, holds the last sound frame and says where
+("diverged"), so a
 report counts the take as failed instead of losing it.
 """
 
@@ -254,9 +256,9 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     force in the heading frame: replayed from qpos0 through
     `physics.mujoco_policy_step` they give `qpos` again), "head_height": (T,)
     the simulated head's height, "fell": bool, "fall_frame": int or None
-    (module doc), "diverged": the first frame whose simulated state was not
-    finite, or None: a fall; from there on the arrays hold the last finite
-    frame and the controls are zero (never NaN)}.
+    (module doc), "diverged": the first frame whose simulated state
+    diverged (`physics.diverged_np`), or None: a fall; from there on the
+    arrays hold the last sound frame and the controls are zero (never NaN)}.
   """
   inputs = {k: np.asarray(v) for k, v in inputs.items()}
   n = int(np.asarray(inputs["cam_pose"]).shape[0])
@@ -300,7 +302,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     t1 = time.perf_counter()
     physics.mujoco_policy_step(m, d, ctrl[t], wrench[t], root_body=root)
     t_policy, t_physics = t_policy + t1 - t0, t_physics + time.perf_counter() - t1
-    if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+    if physics.diverged_np(d.qpos, d.qvel):
       diverged = t + 1  # a fall: the last finite state held from here
       ctrl[t:], wrench[t:] = 0.0, 0.0
       qpos[t + 1:], target[t + 1:], obj[t + 1:] = qpos[t], target[t], obj[t]

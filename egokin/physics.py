@@ -120,6 +120,17 @@ def diverged(qpos: jnp.ndarray, qvel: jnp.ndarray,
   return ~finite | jnp.any(jnp.abs(qvel) > max_abs_qvel, -1)
 
 
+def diverged_np(qpos: np.ndarray, qvel: np.ndarray,
+                max_abs_qvel: float = MAX_ABS_QVEL) -> np.ndarray | bool:
+  """`diverged` on the host, for the C MuJoCo loops (estimation, replay,
+  evaluation): the same rule, so both backends call the same state a
+  divergence."""
+  qpos, qvel = np.asarray(qpos), np.asarray(qvel)
+  finite = np.all(np.isfinite(qpos), -1) & np.all(np.isfinite(qvel), -1)
+  out = ~finite | np.any(np.abs(qvel) > max_abs_qvel, -1)
+  return bool(out) if out.ndim == 0 else out
+
+
 @functools.partial(jax.jit, static_argnames=("root_body", "n_substeps"))
 def batched_policy_step(mx: mjx.Model, d: mjx.Data, ctrl: jnp.ndarray,
                         root_wrench: jnp.ndarray, root_body: int = 1,

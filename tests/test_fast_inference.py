@@ -69,7 +69,7 @@ def test_bench_estimate_reports_each_part_of_a_frame():
   assert r["bare_physics_ms_per_frame"] > 0 and r["cpu_held_pose_physics_fps"] > 0
 
 
-def test_estimate_pads_takes_to_shared_lengths():
+def test_estimate_pads_takes_to_shared_lengths(monkeypatch):
   """Takes of different lengths share the per-frame call's compilation
   (inputs padded to a power of two) and the padding is never read: a
   take's first frames estimate alike as a take of their own."""
@@ -101,29 +101,35 @@ def test_estimate_pads_takes_to_shared_lengths():
   again = estimate.replay(scene, {k: v[:20] for k, v in inputs.items()}, q0,
                           longer["ctrl"], longer["wrench"])
   np.testing.assert_array_equal(again, longer["qpos"])
-  # A simulation that diverges at frame 5 is a fall there: the frames
-  # before it are the loop's own, the last finite one is held after it, the
-  # controls from the diverging step on are zero, and nothing is NaN.
+  # A simulation that diverges at frame k is a fall there: the frames
+  # before it are the loop's own, the last sound one is held after it, the
+  # controls from the diverging step on are zero, and nothing is NaN. A NaN
+  # position and an exploded (finite) velocity alike: the envs' rule.
   real_step = estimate.physics.mujoco_policy_step
-  calls = []
-
-  def diverging_step(m, d, *args, **kwargs):
-    real_step(m, d, *args, **kwargs)
-    calls.append(1)
-    if len(calls) == 5:
-      d.qpos[2] = np.nan
-
-  estimate.physics.mujoco_policy_step = diverging_step
-  try:
-    bad = run(20)
-  finally:
-    estimate.physics.mujoco_policy_step = real_step
-  assert bad["diverged"] == 5 and bad["fell"] and bad["fall_frame"] == 5
   assert longer["diverged"] is None
-  np.testing.assert_array_equal(bad["qpos"][:5], longer["qpos"][:5])
-  np.testing.assert_array_equal(bad["qpos"][5:], np.repeat(
-      longer["qpos"][4:5], 15, 0))
-  assert np.all(bad["ctrl"][4:] == 0) and np.all(bad["wrench"][4:] == 0)
-  np.testing.assert_array_equal(bad["ctrl"][:4], longer["ctrl"][:4])
-  assert all(np.all(np.isfinite(bad[k])) for k in
-             ("qpos", "target", "obj_pose", "ctrl", "wrench", "head_height"))
+  for k, spoil in ((5, lambda d: d.qpos.__setitem__(2, np.nan)),
+                   (7, lambda d: d.qvel.__setitem__(
+                       9, 2 * estimate.physics.MAX_ABS_QVEL))):
+    calls = []
+
+    def diverging_step(m, d, *args, k=k, spoil=spoil, **kwargs):
+      real_step(m, d, *args, **kwargs)
+      calls.append(1)
+      if len(calls) == k:
+        spoil(d)
+
+    monkeypatch.setattr(estimate.physics, "mujoco_policy_step",
+                        diverging_step)
+    bad = run(20)
+    monkeypatch.undo()
+    assert bad["diverged"] == k and bad["fell"] and bad["fall_frame"] == k
+    np.testing.assert_array_equal(bad["qpos"][:k], longer["qpos"][:k])
+    np.testing.assert_array_equal(bad["qpos"][k:], np.repeat(
+        longer["qpos"][k - 1:k], 20 - k, 0))
+    assert np.all(bad["ctrl"][k - 1:] == 0)
+    assert np.all(bad["wrench"][k - 1:] == 0)
+    np.testing.assert_array_equal(bad["ctrl"][:k - 1],
+                                  longer["ctrl"][:k - 1])
+    assert all(np.all(np.isfinite(bad[key])) for key in
+               ("qpos", "target", "obj_pose", "ctrl", "wrench",
+                "head_height"))

@@ -57,3 +57,23 @@ def test_diverged_flags_nan_and_blowup():
   qpos = jnp.zeros((3, 76)).at[1, 5].set(jnp.nan)
   qvel = jnp.zeros((3, 75)).at[2, 0].set(1e6)
   np.testing.assert_array_equal(physics.diverged(qpos, qvel), [False, True, True])
+
+
+def test_diverged_np_is_the_envs_rule():
+  """The host twin the C MuJoCo loops use flags exactly the states the MJX
+  envs' `diverged` flags: NaN or inf anywhere, or a velocity above the bound
+  (not at it), batched or for one state."""
+  b = physics.MAX_ABS_QVEL
+  qpos = np.zeros((6, 76))
+  qvel = np.zeros((6, 75))
+  qpos[1, 5] = np.nan
+  qvel[2, 0] = np.inf
+  qvel[3, 74] = -1.001 * b
+  qvel[4, 10] = b  # at the bound: sound
+  qpos[5, 0] = 1e9  # a far position is not a divergence
+  want = [False, True, True, True, False, False]
+  np.testing.assert_array_equal(physics.diverged_np(qpos, qvel), want)
+  np.testing.assert_array_equal(
+      physics.diverged(jnp.asarray(qpos), jnp.asarray(qvel)), want)
+  assert [physics.diverged_np(p, v) for p, v in zip(qpos, qvel)] == want
+  assert isinstance(physics.diverged_np(qpos[0], qvel[0]), bool)

@@ -8,8 +8,9 @@ wrench that track `target_qpos[t + 1]`, then advances one 30 Hz policy step
 (`egokin.physics.mujoco_policy_step`, 15 substeps). The simulated motion has
 T frames (frame 0 = the start). The humanoid has fallen when its mean body
 position error to the target exceeds `ImitationConfig.fall_distance` (0.5 m,
-as in training) or the state diverges; the simulation then stops and the
-last pose is held, so the errors count the fall.
+as in training) or the state diverges (`physics.diverged_np`, the envs'
+rule); the simulation then stops and the last pose is held, so the errors
+count the fall.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def simulate(uhc, target_qpos: np.ndarray, obj: str | None = None,
                                np.asarray(wrench, np.float64),
                                root_body=int(scene.ids.pelvis),
                                n_substeps=scene.options.n_substeps)
-    if not np.all(np.isfinite(d.qpos)):
+    if physics.diverged_np(d.qpos, d.qvel):
       fall = t + 1
       break
     last = t + 1

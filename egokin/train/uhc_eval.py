@@ -191,7 +191,7 @@ def _rollout_mujoco(policy: Policy, clip: int, n_steps: int, fns=None):
         _fk(d.qpos[:C.NQ]) - np.asarray(env.library.body_pos[clip, frame]),
         axis=-1)))
     fell = ok and (err > env.cfg.fall_distance
-                   or not np.all(np.isfinite(d.qpos)))
+                   or physics.diverged_np(d.qpos, d.qvel))
     ok = ok and not fell and frame < int(env.library.lengths[clip]) - 1
     qpos.append(d.qpos[:C.NQ].copy())
     alive.append(ok)
