@@ -296,9 +296,14 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
     np.testing.assert_array_equal(a, b)
   # load_policy reads the run and its export alike (the supervised config
   # from dyna.json, the stage from export.json).
+  # The export names the step its weights are from (read with them), and
+  # an export of the export keeps it.
   exported = str(tmp_path / "export")
-  assert kinpoly_sl.export_kinpoly(str(tmp_path / "a"), exported)["stage"] \
-      == "dyna"
+  meta = kinpoly_sl.export_kinpoly(str(tmp_path / "a"), exported)
+  assert meta["stage"] == "dyna"
+  assert meta["step"] == int(ts_full.iteration) == cfg.total_iterations
+  again = kinpoly_sl.export_kinpoly(exported, str(tmp_path / "export2"))
+  assert again["stage"] == "dyna" and again["step"] == meta["step"]
   for path in (str(tmp_path / "a"), exported):
     _, got, got_sl = kinpoly_sl.load_policy(path)
     assert got_sl == sl_cfg

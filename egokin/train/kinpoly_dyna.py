@@ -411,6 +411,11 @@ def load_dyna(run_dir: str):
   """(policy, params, KinSLConfig, DynaTrainConfig) of a dyna run's newest
   checkpoint: the supervised config is the one the run started from
   (dyna.json), the policy is built from it."""
+  return load_dyna_step(run_dir)[:4]
+
+
+def load_dyna_step(run_dir: str):
+  """`load_dyna` and the step of the checkpoint it read (fifth)."""
   import json  # pylint: disable=import-outside-toplevel
   import os  # pylint: disable=import-outside-toplevel
   from egokin.train.checkpoint import Checkpointer
@@ -427,4 +432,4 @@ def load_dyna(run_dir: str):
   finally:
     ckpt.close()
   cfg = DynaTrainConfig.from_dict(config, run_dir)
-  return policy, state["params"], sl_cfg, cfg
+  return policy, state["params"], sl_cfg, cfg, int(step)

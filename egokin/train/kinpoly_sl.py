@@ -670,16 +670,27 @@ def load_kinpoly(run_dir: str
   """(policy, params, config) of a run's newest checkpoint, or of a policy
   exported by `export_kinpoly` (a directory holding kinpoly.npz), for the
   later stages (dynamics-regulated training, estimation)."""
+  return _load_kinpoly_step(run_dir)[:3]
+
+
+def _load_kinpoly_step(run_dir: str):
+  """`load_kinpoly` and the step its params are from (an export's
+  export.json step)."""
   cfg = config_json.load_json(KinSLConfig,
                               os.path.join(run_dir, CONFIG_FILE))
   policy = kin.make_kinematic_policy(cfg.policy)
   if os.path.isfile(os.path.join(run_dir, EXPORT_FILE)):
-    return policy, _load_exported(run_dir, policy), cfg
+    meta_path = os.path.join(run_dir, EXPORT_META)
+    step = None
+    if os.path.isfile(meta_path):
+      with open(meta_path) as f:
+        step = json.load(f).get("step")
+    return policy, _load_exported(run_dir, policy), cfg, step
   restored = restore_latest(run_dir, make_train_state(policy, cfg))
   if restored is None:
     raise FileNotFoundError(f"{run_dir}: no kinematic-policy checkpoint "
                             "(ckpt_<step>/)")
-  return policy, restored[0].params, cfg
+  return policy, restored[0].params, cfg, int(restored[0].iteration)
 
 
 def load_policy(path: str
@@ -688,11 +699,17 @@ def load_policy(path: str
   run, a dyna run (its newest checkpoint, with the supervised config it
   started from) or an `export_kinpoly` export of either. `load_kinpoly`
   reads sl runs and exports only."""
+  return _load_policy_step(path)[:3]
+
+
+def _load_policy_step(path: str):
+  """`load_policy` and the checkpoint step its params were read from, in
+  one read (a run that checkpoints meanwhile cannot mismatch the two)."""
   if os.path.isfile(os.path.join(path, DYNA_META)):
     from egokin.train import kinpoly_dyna  # pylint: disable=import-outside-toplevel
-    policy, params, cfg, _ = kinpoly_dyna.load_dyna(path)
-    return policy, params, cfg
-  return load_kinpoly(path)
+    policy, params, cfg, _, step = kinpoly_dyna.load_dyna_step(path)
+    return policy, params, cfg, step
+  return _load_kinpoly_step(path)
 
 
 def evaluate_checkpoint(path: str, dataset, split: str = "test",
@@ -758,17 +775,12 @@ def export_kinpoly(run_dir: str, out_dir: str) -> dict:
   `load_kinpoly(OUT)` and `egokin.estimate.load_models(OUT)` read it.
   Returns the export.json contents."""
   stage = run_stage(run_dir)
-  _, params, cfg = load_policy(run_dir)
+  _, params, cfg, step = _load_policy_step(run_dir)
   os.makedirs(out_dir, exist_ok=True)
   weights = named_leaves(jax.device_get(params))
   eio.atomic_save_npz(os.path.join(out_dir, EXPORT_FILE),
                       **{k: np.asarray(v) for k, v in weights.items()})
   config_json.save_json(os.path.join(out_dir, CONFIG_FILE), cfg)
-  ckpt = Checkpointer(run_dir, max_to_keep=None, read_only=True)
-  try:
-    step = ckpt.latest_step()
-  finally:
-    ckpt.close()
   meta = {"format": EXPORT_FORMAT, "stage": stage,
           "run": os.path.abspath(run_dir), "step": step}
   eval_path = os.path.join(run_dir, "eval.json")
