@@ -55,6 +55,7 @@ import tqdm
 from egokin import io as eio
 from egokin import rotations as rot
 from egokin.motion import authors
+from egokin.motion import convention
 from egokin.observe import camera as camera_lib
 from egokin.observe import flow as flow_lib
 from egokin.observe import objects as objects_lib
@@ -65,7 +66,10 @@ MANIFEST = "manifest.json"
 DATASET_PICKLE = "dataset.pkl"
 META_FILE = "meta.json"
 FEATURES_PICKLE = "features.pkl"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2
+# Version 1 datasets (before 2026-12-21) hold their pickle in egokin's frames;
+# version 2 in the authors' (`egokin.motion.convention`), like theirs.
+_MANIFEST_CONVENTION = {1: convention.EGOKIN, 2: convention.AUTHORS}
 _NO_ACTION = 4  # index of "none" in egokin.motion.clip.ACTIONS
 
 
@@ -310,9 +314,9 @@ def read_manifest_json(root: str) -> dict[str, Any]:
   except json.JSONDecodeError as e:
     raise eio.FileFormatError(f"{path}: not valid JSON ({e})") from e
   eio.require_keys(path, raw, ("version", "takes", "dataset", "meta"))
-  if raw["version"] != MANIFEST_VERSION:
+  if raw["version"] not in _MANIFEST_CONVENTION:
     raise eio.FileFormatError(f"{path}: manifest version {raw['version']!r}, "
-                              f"expected {MANIFEST_VERSION}")
+                              f"expected one of {sorted(_MANIFEST_CONVENTION)}")
   return raw
 
 
@@ -347,7 +351,9 @@ def load_dataset(path: str | os.PathLike, meta: str | None = None,
 
   Args:
     path: a directory made by `build_dataset` (its manifest names the
-      pickle, meta and features files), or an authors' dataset pickle.
+      pickle, meta and features files), or an authors' dataset pickle (in
+      their humanoid's frames, converted to egokin's on reading:
+      `egokin.motion.convention`).
     meta: the meta file of an authors' pickle (default: none, no splits).
     features: a separate features pickle {take: (T, 512)}; for a directory
       the manifest's (if any) is the default.
@@ -371,7 +377,8 @@ def load_dataset(path: str | os.PathLike, meta: str | None = None,
       raise FileNotFoundError(f"{feats}: no such features file")
     ds = authors.read_authors_dataset(
         os.path.join(name, raw["dataset"]), os.path.join(name, raw["meta"]),
-        features_path=feats)
+        features_path=feats,
+        convention=_MANIFEST_CONVENTION[raw["version"]])
     _check_manifest(name, ds, manifest)
     return ds, dataclasses.replace(manifest, features=feats)
   ds = authors.read_authors_dataset(name, meta, features_path=features)

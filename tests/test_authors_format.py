@@ -15,6 +15,18 @@ from egokin import io as eio
 from egokin.motion import authors
 
 
+def _write(*args, **kwargs):
+  """The layout's tests: random arrays, frames written as they are (the
+  authors' frames conversion: tests/test_convention.py)."""
+  return authors.write_authors_dataset(*args, **{"convention": "egokin",
+                                                 **kwargs})
+
+
+def _read(*args, **kwargs):
+  return authors.read_authors_dataset(*args, **{"convention": "egokin",
+                                                **kwargs})
+
+
 def _make_take(rng, action, num_frames, num_objects=1, dtype=np.float64,
                features=True):
   t, k = num_frames, num_objects
@@ -68,9 +80,9 @@ def _assert_takes_equal(expected, actual):
 
 def test_round_trip_with_json_meta(tmp_path, takes):
   data, meta = tmp_path / "data.pkl", tmp_path / "meta.json"
-  authors.write_authors_dataset(data, takes, meta, train=["sit-01", "push-01"],
+  _write(data, takes, meta, train=["sit-01", "push-01"],
                                 test=["step-03", "avoid-02"])
-  ds = authors.read_authors_dataset(data, meta)
+  ds = _read(data, meta)
   assert isinstance(ds, authors.AuthorsDataset)
   _assert_takes_equal(takes, ds.takes)
   assert ds.train == ("sit-01", "push-01")
@@ -90,45 +102,45 @@ def test_round_trip_with_json_meta(tmp_path, takes):
 def test_round_trip_with_yaml_meta(tmp_path, takes):
   yaml = pytest.importorskip("yaml")
   data, meta = tmp_path / "data.pkl", tmp_path / "meta.yml"
-  authors.write_authors_dataset(data, takes, meta, train=["sit-01"],
+  _write(data, takes, meta, train=["sit-01"],
                                 test=["push-01"], fps=25)
   assert yaml.safe_load(meta.read_text())["train"] == ["sit-01"]
-  ds = authors.read_authors_dataset(data, meta)
+  ds = _read(data, meta)
   assert (ds.train, ds.test, ds.fps) == (("sit-01",), ("push-01",), 25.0)
 
 
 def test_reads_the_authors_yaml_meta_layout(tmp_path, takes):
   pytest.importorskip("yaml")
   data, meta = tmp_path / "data.pkl", tmp_path / "meta_subject_01.yaml"
-  authors.write_authors_dataset(data, takes)
+  _write(data, takes)
   meta.write_text("capture:\n  fps: 30\nvideo_mocap_sync: {}\n"
                   "takes:\n  train:\n    - sit-01\n    - push-01\n"
                   "  test:\n    - step-03\n")
-  ds = authors.read_authors_dataset(data, meta)
+  ds = _read(data, meta)
   assert (ds.train, ds.test, ds.fps) == (("sit-01", "push-01"), ("step-03",),
                                          30.0)
 
 
 def test_test_only_meta_and_no_meta(tmp_path, takes):
   data, meta = tmp_path / "data.pkl", tmp_path / "meta.json"
-  authors.write_authors_dataset(data, takes)
-  ds = authors.read_authors_dataset(data)
+  _write(data, takes)
+  ds = _read(data)
   assert (ds.train, ds.test) == ((), ())
   meta.write_text(json.dumps({"test": list(takes)}))
-  ds = authors.read_authors_dataset(data, meta)
+  ds = _read(data, meta)
   assert (ds.train, ds.test) == ((), tuple(takes))
 
 
 def test_round_trip_with_separate_features_file(tmp_path, takes):
   data, feats = tmp_path / "data.pkl", tmp_path / "of_feats.p"
-  authors.write_authors_dataset(data, takes, features_path=feats)
+  _write(data, takes, features_path=feats)
   stored = eio.safe_pickle_load(data)
   assert all("of_features" not in take for take in stored.values())
   features = eio.safe_pickle_load(feats)
   assert set(features) == set(takes)
   np.testing.assert_array_equal(features["sit-01"],
                                 takes["sit-01"]["of_features"])
-  ds = authors.read_authors_dataset(data, features_path=feats)
+  ds = _read(data, features_path=feats)
   _assert_takes_equal(takes, ds.takes)
 
 
@@ -136,33 +148,33 @@ def test_features_file_errors(tmp_path, takes):
   data, feats = tmp_path / "data.pkl", tmp_path / "feats.pkl"
   no_feats = {n: {k: v for k, v in t.items() if k != "of_features"}
               for n, t in takes.items()}
-  authors.write_authors_dataset(data, no_feats)
+  _write(data, no_feats)
   features = {n: t["of_features"] for n, t in takes.items()}
   features["extra-take"] = np.zeros((3, 512))  # ignored
   eio.atomic_pickle_dump(feats, features)
-  ds = authors.read_authors_dataset(data, features_path=feats)
+  ds = _read(data, features_path=feats)
   assert ds.takes["sit-01"]["of_features"].shape == (5, 512)
 
   del features["avoid-02"]
   eio.atomic_pickle_dump(feats, features)
   with pytest.raises(ValueError, match=r"feats.pkl: no features for take "
                      r"'avoid-02'"):
-    authors.read_authors_dataset(data, features_path=feats)
+    _read(data, features_path=feats)
 
   features["avoid-02"] = np.zeros((3, 512))  # the take has 4 frames
   eio.atomic_pickle_dump(feats, features)
   with pytest.raises(ValueError, match=r"feats.pkl: take 'avoid-02': key "
                      r"'of_features': expected shape \(T, 512\) with T=4, "
                      r"got \(3, 512\)"):
-    authors.read_authors_dataset(data, features_path=feats)
+    _read(data, features_path=feats)
 
-  authors.write_authors_dataset(data, takes)  # features inline as well
+  _write(data, takes)  # features inline as well
   with pytest.raises(ValueError, match="keep only one"):
-    authors.read_authors_dataset(data, features_path=feats)
+    _read(data, features_path=feats)
 
   with pytest.raises(ValueError, match=r"take 'sit-01': missing key "
                      r"'of_features'"):
-    authors.write_authors_dataset(data, no_feats, features_path=feats)
+    _write(data, no_feats, features_path=feats)
 
 
 # ----------------------------------------------------------------------------
@@ -179,12 +191,12 @@ def _expect_read_error(tmp_path, takes, pattern):
   path = tmp_path / "bad.pkl"
   _write_raw(path, takes)
   with pytest.raises(ValueError, match=pattern) as e:
-    authors.read_authors_dataset(path)
+    _read(path)
   assert str(e.value).startswith(f"{path}: ")
   # The writer refuses the same take before writing anything.
   out = tmp_path / "out.pkl"
   with pytest.raises(ValueError, match=pattern):
-    authors.write_authors_dataset(out, takes)
+    _write(out, takes)
   assert not out.exists()
 
 
@@ -251,10 +263,10 @@ def test_top_level_layout(tmp_path):
   path = tmp_path / "bad.pkl"
   _write_raw(path, [np.zeros(3)])
   with pytest.raises(ValueError, match="expected a dict of takes"):
-    authors.read_authors_dataset(path)
+    _read(path)
   _write_raw(path, {"sit-01": np.zeros((3, 76))})
   with pytest.raises(ValueError, match=r"take 'sit-01': expected a dict"):
-    authors.read_authors_dataset(path)
+    _read(path)
 
 
 def test_validate_take_returns_frames_and_names_source(takes):
@@ -269,7 +281,7 @@ def test_unsafe_extras_are_refused_by_the_writer(tmp_path, takes):
   takes["sit-01"]["meta"] = {"fn": os.path.join}
   with pytest.raises(ValueError, match=r"take 'sit-01': key 'meta': cannot "
                      r"store a function"):
-    authors.write_authors_dataset(tmp_path / "data.pkl", takes)
+    _write(tmp_path / "data.pkl", takes)
 
 
 # ----------------------------------------------------------------------------
@@ -278,38 +290,38 @@ def test_unsafe_extras_are_refused_by_the_writer(tmp_path, takes):
 
 def test_missing_meta_take_name(tmp_path, takes):
   data, meta = tmp_path / "data.pkl", tmp_path / "meta.json"
-  authors.write_authors_dataset(data, takes)
+  _write(data, takes)
   meta.write_text(json.dumps({"train": ["sit-01"], "test": ["sit-09"]}))
   with pytest.raises(ValueError, match=r"meta.json: 'test' lists take "
                      r"'sit-09', which is not in .*data.pkl"):
-    authors.read_authors_dataset(data, meta)
+    _read(data, meta)
   with pytest.raises(ValueError, match=r"'train' lists take 'nope-01'"):
-    authors.write_authors_dataset(data, takes, meta, train=["nope-01"])
+    _write(data, takes, meta, train=["nope-01"])
 
 
 def test_split_overlap_and_bad_meta(tmp_path, takes):
   data, meta = tmp_path / "data.pkl", tmp_path / "meta.json"
   with pytest.raises(ValueError, match=r"take 'sit-01' is listed in 'train' "
                      r"and again in 'test'"):
-    authors.write_authors_dataset(data, takes, meta, train=["sit-01"],
+    _write(data, takes, meta, train=["sit-01"],
                                   test=["sit-01"])
   assert not data.exists() and not meta.exists()
   with pytest.raises(ValueError, match="no meta_path"):
-    authors.write_authors_dataset(data, takes, train=["sit-01"])
-  authors.write_authors_dataset(data, takes)
+    _write(data, takes, train=["sit-01"])
+  _write(data, takes)
   meta.write_text("{not json")
   with pytest.raises(ValueError, match="meta.json: cannot parse meta file"):
-    authors.read_authors_dataset(data, meta)
+    _read(data, meta)
   meta.write_text(json.dumps({"val": []}))
   with pytest.raises(ValueError, match="meta.json: missing keys 'train', "
                      "'test'"):
-    authors.read_authors_dataset(data, meta)
+    _read(data, meta)
   meta.write_text(json.dumps({"train": "sit-01"}))
   with pytest.raises(ValueError, match="key 'train': expected a list"):
-    authors.read_authors_dataset(data, meta)
+    _read(data, meta)
   meta.write_text(json.dumps({"train": [], "fps": -1}))
   with pytest.raises(ValueError, match="key 'fps': expected a positive"):
-    authors.read_authors_dataset(data, meta)
+    _read(data, meta)
 
 
 # ----------------------------------------------------------------------------
@@ -332,25 +344,25 @@ def test_malicious_dataset_is_refused(tmp_path, takes):
   _write_raw(path, takes)
   with pytest.raises(eio.UnsafePickleError, match=r"data.pkl: refusing to "
                      r"load global '(posix|nt|os).system'"):
-    authors.read_authors_dataset(path)
+    _read(path)
   assert not marker.exists()
 
 
 def test_truncated_dataset(tmp_path, takes):
   path = tmp_path / "data.pkl"
-  authors.write_authors_dataset(path, takes)
+  _write(path, takes)
   path.write_bytes(path.read_bytes()[:1000])
   with pytest.raises(ValueError, match=r"data.pkl: truncated or corrupt"):
-    authors.read_authors_dataset(path)
+    _read(path)
 
 
 def test_failed_write_keeps_old_dataset(tmp_path, takes):
   path = tmp_path / "data.pkl"
-  authors.write_authors_dataset(path, takes)
+  _write(path, takes)
   before = path.read_bytes()
   takes["sit-01"]["qvel"] = np.zeros((5, 74))
   with pytest.raises(ValueError):
-    authors.write_authors_dataset(path, takes)
+    _write(path, takes)
   assert path.read_bytes() == before
 
 

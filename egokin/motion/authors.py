@@ -41,6 +41,15 @@ Layout (see FACTS.md, "Dataset format used by the authors"):
 
 Pickles are read with `egokin.io.safe_pickle_load` (numpy arrays and plain
 containers only) and written atomically with pickle protocol 4.
+
+Frames. The authors' humanoid rests in SMPL's y-up pose, egokin's z-up, so
+the same pose has other root / body quaternions, hinge angles and angular
+velocities in the two (`egokin.motion.convention`). Files hold the authors'
+frames (`convention="authors"`, the default of both functions): reading
+converts every take to egokin's, writing converts back, so egokin's files
+read like theirs and theirs train like egokin's. `convention="egokin"`
+reads or writes egokin's frames unconverted (egokin's datasets of manifest
+version 1 hold them).
 """
 
 from __future__ import annotations
@@ -55,6 +64,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from egokin import io as eio
+from egokin.motion import convention as conv
 
 FPS = 30.0
 ACTIONS = ("sit", "push", "avoid", "step")
@@ -388,7 +398,8 @@ def write_authors_dataset(path: str | os.PathLike,
                           train: Iterable[str] = (),
                           test: Iterable[str] = (), *,
                           features_path: str | os.PathLike | None = None,
-                          fps: float = FPS) -> None:
+                          fps: float = FPS,
+                          convention: str = conv.AUTHORS) -> None:
   """Validates and writes a dataset in the authors' layout.
 
   Everything is validated before anything is written; each file is then
@@ -406,10 +417,13 @@ def write_authors_dataset(path: str | os.PathLike,
       this separate pickle {take name: (T, 512) array} instead of the dataset
       pickle.
     fps: frame rate recorded in the meta file.
+    convention: the frames to write (module doc): "authors" (default; the
+      takes, in egokin's frames, are converted) or "egokin" (as they are).
 
   Raises:
     FileFormatError: (a ValueError) for an invalid take or split.
   """
+  conv.check_convention(convention)
   path = os.fspath(path)
   train, test = tuple(train), tuple(test)
   if meta_path is None and (train or test):
@@ -418,6 +432,9 @@ def write_authors_dataset(path: str | os.PathLike,
   prepared = {name: _prepared_take(path, name, take)
               for name, take in dict(takes).items()}
   _validate_takes(path, prepared)
+  if convention == conv.AUTHORS:
+    prepared = {name: conv.take_to_authors(take)
+                for name, take in prepared.items()}
   if meta_path is not None:
     _validate_splits(os.fspath(meta_path), path, prepared, train, test)
   if features_path is not None:
@@ -460,8 +477,8 @@ def _merge_features(features_path: str, path: str,
 
 def read_authors_dataset(path: str | os.PathLike,
                          meta_path: str | os.PathLike | None = None, *,
-                         features_path: str | os.PathLike | None = None
-                         ) -> AuthorsDataset:
+                         features_path: str | os.PathLike | None = None,
+                         convention: str = conv.AUTHORS) -> AuthorsDataset:
   """Reads and validates a dataset in the authors' layout.
 
   Args:
@@ -471,15 +488,19 @@ def read_authors_dataset(path: str | os.PathLike,
     features_path: optional separate features pickle {take name: (T, 512)};
       its arrays are added to each take as `of_features`. Extra takes in it
       are ignored; every take of the dataset must have features.
+    convention: the frames the file holds (module doc): "authors" (default;
+      converted to egokin's) or "egokin" (read as they are).
 
   Returns:
-    The dataset, every take validated with `validate_take`.
+    The dataset in egokin's frames, every take validated with
+    `validate_take`.
 
   Raises:
     FileFormatError: (a ValueError) for unsafe, corrupt or invalid content.
       Unsafe / corrupt pickles raise its subclasses `UnsafePickleError` /
       `CorruptPickleError`.
   """
+  conv.check_convention(convention)
   path = os.fspath(path)
   raw = eio.safe_pickle_load(path)
   if not isinstance(raw, Mapping):
@@ -489,6 +510,9 @@ def read_authors_dataset(path: str | os.PathLike,
   takes = {name: dict(take) if isinstance(take, Mapping) else take
            for name, take in raw.items()}
   _validate_takes(path, takes)
+  if convention == conv.AUTHORS:
+    takes = {name: conv.take_from_authors(take)
+             for name, take in takes.items()}
   if features_path is not None:
     _merge_features(os.fspath(features_path), path, takes)
   train: tuple[str, ...] = ()
