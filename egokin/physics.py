@@ -105,12 +105,36 @@ def mjx_policy_step(mx: mjx.Model, d: mjx.Data, ctrl: jnp.ndarray,
 def mujoco_policy_step(m: mujoco.MjModel, d: mujoco.MjData, ctrl: np.ndarray,
                        root_wrench: np.ndarray, root_body: int = 1,
                        n_substeps: int = 15) -> None:
-  """The same policy step on C MuJoCo, in place on `d`."""
+  """The same policy step on C MuJoCo, in place on `d`.
+
+  C MuJoCo resets a state whose positions, velocities or accelerations it
+  finds bad (its mj_checkPos / Vel / Acc, with a warning) to the model's
+  rest pose and time 0: a blow-up would come back as a humanoid standing
+  at the origin. So a step during which C MuJoCo warned of such a state
+  leaves NaN in qpos and qvel instead, which every caller's divergence
+  check (`diverged_np`) counts.
+  """
+  before = _bad_state_warnings(d)
   d.ctrl[:] = ctrl
   d.xfrc_applied[:] = 0.0
   d.xfrc_applied[root_body] = heading_wrench_to_world_np(
       np.asarray(d.qpos[3:7]), np.asarray(root_wrench, dtype=np.float64))
   mujoco.mj_step(m, d, nstep=n_substeps)
+  if _bad_state_warnings(d) > before:
+    d.qpos[:] = np.nan
+    d.qvel[:] = np.nan
+
+
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS,
+              mujoco.mjtWarning.mjWARN_BADQVEL,
+              mujoco.mjtWarning.mjWARN_BADQACC)
+# MujocoBatch steps its states this far ahead on the clock, so that C
+# MuJoCo's reset (to time 0) shows in the time it returns.
+_CLOCK_OFFSET = 1.0e4
+
+
+def _bad_state_warnings(d: mujoco.MjData) -> int:
+  return sum(int(d.warning[w].number) for w in _BAD_STATE)
 
 
 def diverged(qpos: jnp.ndarray, qvel: jnp.ndarray,
@@ -188,7 +212,7 @@ class MujocoBatch:
     m = self.model
     b = qpos.shape[0]
     state = np.zeros((b, self._nstate))
-    state[:, 0] = time
+    state[:, 0] = np.asarray(time) + _CLOCK_OFFSET  # see below
     state[:, self._qpos_at:self._qvel_at] = qpos
     state[:, self._qvel_at:self._qvel_at + m.nv] = qvel
     control = np.concatenate(
@@ -200,8 +224,13 @@ class MujocoBatch:
         control_spec=self._control_spec, nstep=self.n_substeps,
         initial_warmstart=np.zeros((b, m.nv)))
     last = out[:, -1]
-    return (last[:, self._qpos_at:self._qvel_at].astype(np.float32),
-            last[:, self._qvel_at:self._qvel_at + m.nv].astype(np.float32))
+    q = last[:, self._qpos_at:self._qvel_at].astype(np.float32)
+    v = last[:, self._qvel_at:self._qvel_at + m.nv].astype(np.float32)
+    # A state C MuJoCo reset (`mujoco_policy_step`) restarted its clock at
+    # 0, far below the offset: it comes back NaN.
+    bad = last[:, 0] < _CLOCK_OFFSET
+    q[bad], v[bad] = np.nan, np.nan
+    return q, v
 
 
 def mujoco_callback_policy_step(batch: MujocoBatch, d: mjx.Data,

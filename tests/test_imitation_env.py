@@ -101,6 +101,30 @@ def test_sample_logits_pick_the_slot(env):
   np.testing.assert_array_equal(s.info["start_slot"], 2)
 
 
+def test_starts_spread_over_each_slot(env):
+  """A start lies in its slot's frames (never past a clip's second-to-last
+  frame), uniformly: a clip's last, shorter slot does not pile its starts
+  on the last frame (one-step episodes)."""
+  keys = jax.random.split(jax.random.PRNGKey(3), 8192)
+  slot, clip, frame, _ = (np.asarray(x) for x in jax.jit(jax.vmap(
+      lambda k: env._sample_start(k, None)))(keys))  # pylint: disable=protected-access
+  first = np.asarray(env._slot_frame)[slot]  # pylint: disable=protected-access
+  last = np.maximum(np.asarray(env.library.lengths)[clip] - 2, 0)
+  stride = env.cfg.slot_stride
+  assert np.all(frame >= first)
+  assert np.all(frame <= np.minimum(first + stride - 1, last))
+  checked = 0
+  for k in np.unique(slot[first > 0]):
+    f = frame[slot == k]
+    span = min(stride, int(last[slot == k][0] - first[slot == k][0]) + 1)
+    if len(f) < 20 * span:
+      continue
+    counts = np.bincount(f - f.min(), minlength=span)
+    assert counts.max() < 2.0 * len(f) / span, (k, counts)
+    checked += 1
+  assert checked > 0
+
+
 def test_truncation_at_clip_end(env, jitted, library):
   reset, step = jitted
   s = reset(jax.random.split(jax.random.PRNGKey(0), B))
@@ -184,6 +208,24 @@ def test_mujoco_backend_is_c_mujoco(library):
                                root_body=int(env.scene.ids.pelvis))
     np.testing.assert_allclose(np.asarray(s1.data.qpos[i]), d.qpos,
                                atol=2e-5)
+  # A state C MuJoCo has to reset (a velocity above its 1e10 bound) is a
+  # divergence, as on MJX: counted, a fall, rewarded nothing, and never the
+  # rest pose C MuJoCo put in its place; the other env steps as before.
+  bad = s.replace(data=s.data.replace(qvel=s.data.qvel.at[1, 0].set(1e11)))
+  s2 = jax.jit(jax.vmap(env.step))(bad, a)
+  np.testing.assert_array_equal(np.asarray(s2.metrics["diverged"]), [0, 1])
+  np.testing.assert_array_equal(np.asarray(s2.done), [0, 1])
+  assert float(s2.reward[1]) == 0.0 and float(s2.reward[0]) > 0.0
+  assert all(float(v[1]) == 0.0 for k, v in s2.metrics.items()
+             if k.startswith("reward/"))
+  np.testing.assert_array_equal(s2.data.qpos[0], s1.data.qpos[0])
+  assert np.all(np.isfinite(np.asarray(s2.data.qpos)))
+  assert np.all(np.isfinite(np.asarray(s2.obs)))
+  d = mujoco.MjData(m)
+  d.qpos[:] = np.asarray(s.data.qpos[0])
+  d.qvel[0] = 1e11
+  physics.mujoco_policy_step(m, d, np.zeros(69), np.zeros(6))
+  assert physics.diverged_np(d.qpos, d.qvel) and np.isnan(d.qpos).all()
   # The chair is where the clip puts it, not parked.
   k = env.scene.ids.object_mocap["chair"]
   np.testing.assert_allclose(np.asarray(s.data.mocap_pos[0, k, :2]),

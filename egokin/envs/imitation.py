@@ -168,17 +168,21 @@ class ImitationEnv:
   # --- episode starts -------------------------------------------------------
 
   def _sample_start(self, key, sample_logits):
-    k_slot, k_off, k_stand = jax.random.split(key, 3)
+    k_slot, k_off, k_first, k_stand = jax.random.split(key, 4)
     if sample_logits is None:
       slot = jax.random.randint(k_slot, (), 0, self.num_starts)
     else:
       slot = jax.random.categorical(k_slot, sample_logits)
     clip = self._slot_clip[slot]
     last = jnp.maximum(self.library.lengths[clip] - 2, 0)
-    frame = jnp.minimum(self._slot_frame[slot] + jax.random.randint(
-        k_off, (), 0, self.cfg.slot_stride), last)
-    frame = jnp.where(self._slot_frame[slot] == 0,
-                      jnp.where(jax.random.uniform(k_off) < 0.5, 0, frame),
+    first = self._slot_frame[slot]
+    # Uniform over the slot's own frames: a clip's last slot is shorter than
+    # the stride, and clamping an offset drawn over the whole stride would
+    # pile its starts on the last frame (one-step episodes).
+    span = jnp.clip(last - first + 1, 1, self.cfg.slot_stride)
+    frame = first + jax.random.randint(k_off, (), 0, span)
+    frame = jnp.where(first == 0,
+                      jnp.where(jax.random.uniform(k_first) < 0.5, 0, frame),
                       frame)
     standing = (frame == 0) & (jax.random.uniform(k_stand)
                                < self.cfg.standing_start_prob)
@@ -297,6 +301,10 @@ class ImitationEnv:
     qpos = jnp.where(diverged, self.library.qpos[clip, frame1], qpos)
     qvel = jnp.where(diverged, 0.0, qvel)
     r, terms, err = self._reward(qpos, qvel, action, clip, frame1)
+    # A diverged step earns nothing: its stand-in state (the reference pose,
+    # at rest) would otherwise score a near-perfect reward.
+    r = jnp.where(diverged, 0.0, r)
+    terms = {n: jnp.where(diverged, 0.0, t) for n, t in terms.items()}
     steps = info["steps"] + 1
     fell = (err > self.cfg.fall_distance) | diverged
     truncated = ((frame1 >= self.library.lengths[clip] - 1)
