@@ -86,6 +86,31 @@ def test_csv_at_another_rate_is_resampled_to_30fps(tmp_path):
   assert np.linalg.norm(half[0, 3:]) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_csv_at_29_97_hz_is_resampled_and_epoch_times_survive(tmp_path):
+  """A 29.97 Hz track (one pose per frame of a phone video) steps within
+  0.1% of 1/30 s but drifts a frame from the 30 fps grid every 1,000
+  samples: it is resampled onto the grid, not read as 30 fps. Unix-epoch
+  times are written to the microsecond and read back."""
+  n = 2000
+  t = 1.7e9 + np.arange(n) / 29.97
+  pose = _walk(n, fps=29.97)
+  path = tmp_path / "ntsc.csv"
+  camera.write_trajectory(path, pose, times=t)
+  assert not camera.is_at_rate(t)
+  assert camera.is_at_rate(t[:8])  # 8 samples drift < 1% of a frame
+  traj = camera.read_trajectory(path)
+  assert len(traj.time) == int((t[-1] - t[0]) * 30.0 + 1e-9) + 1 == 2002
+  np.testing.assert_allclose(traj.time - t[0], np.arange(2002) / 30.0,
+                             atol=2e-6)
+  # The last 30 fps frame holds the pose of its own time, not of row 2001.
+  k = 2001
+  src = (traj.time[k] - t[0]) * 29.97
+  lo = int(np.floor(src))
+  frac = src - lo
+  want = (1 - frac) * pose[lo, :3] + frac * pose[min(lo + 1, n - 1), :3]
+  np.testing.assert_allclose(traj.pose[k, :3], want, atol=1e-5)
+
+
 @pytest.mark.parametrize("body, match", [
     ("t,x,y,z,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n", "line 1: expected the header"),
     ("time,x,y,z,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n0.1,0,0,0,1,0,0\n",

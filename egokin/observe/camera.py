@@ -201,11 +201,15 @@ def head_velocities(head_pose: np.ndarray, fps: float = FPS,
 
 def is_at_rate(times: np.ndarray, fps: float = FPS,
                tolerance: float = 0.01) -> bool:
-  """Whether sample times (T,) step by 1 / fps (within `tolerance` of a
-  frame)."""
+  """Whether sample times (T,) lie on the grid t0 + k / fps, each within
+  `tolerance` of a frame. The offset is checked sample by sample from t0,
+  not step by step: a 29.97 Hz track steps within 0.1% of 1 / 30 s, yet
+  drifts a frame from the 30 fps grid every 1,000 samples."""
+  times = np.asarray(times, np.float64)
   if len(times) < 2:
     return True
-  return bool(np.all(np.abs(np.diff(times) * fps - 1.0) < tolerance))
+  grid = times[0] + np.arange(len(times)) / fps
+  return bool(np.all(np.abs(times - grid) * fps < tolerance))
 
 
 def rate_grid(times: np.ndarray, fps: float = FPS) -> np.ndarray:
@@ -349,7 +353,10 @@ def write_trajectory(path: str | os.PathLike, pose: np.ndarray,
     raise ValueError(f"{os.fspath(path)}: times: expected shape ({len(p)},), "
                      f"got {t.shape}")
   lines = [",".join(TRAJECTORY_HEADER)]
-  lines += [",".join(f"{v:.9g}" for v in (ti, *row)) for ti, row in zip(t, p)]
+  # Times with microseconds whatever their size (Unix-epoch stamps too);
+  # the pose with 9 significant digits.
+  lines += [",".join([f"{ti:.6f}", *(f"{v:.9g}" for v in row)])
+            for ti, row in zip(t, p)]
   atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -357,8 +364,9 @@ def read_trajectory(path: str | os.PathLike, fps: float = FPS) -> Trajectory:
   """Reads a trajectory CSV and resamples it to `fps` if needed.
 
   Returns:
-    `Trajectory(time (T,), pose (T, 7))`, quaternions normalised; times as
-    in the file when already at `fps`, else t0 + k / fps.
+    `Trajectory(time (T,), pose (T, 7))`, quaternions normalised; times
+    t0 + k / fps (t0 the file's first): the file's poses when they are on
+    that grid (`is_at_rate`), else resampled onto it.
 
   Raises:
     FileNotFoundError, FileFormatError (a ValueError) naming the file, line
@@ -371,6 +379,6 @@ def read_trajectory(path: str | os.PathLike, fps: float = FPS) -> Trajectory:
   times = a[:, 0]
   poses = check_pose_rows(name, lines, times, a[:, 1:], TRAJECTORY_HEADER)
   if is_at_rate(times, fps):
-    return Trajectory(times, poses)
+    return Trajectory(times[0] + np.arange(len(times)) / fps, poses)
   grid = rate_grid(times, fps)
   return Trajectory(grid, resample_poses(times, poses, grid))
