@@ -171,6 +171,15 @@ def test_read_amass_metadata(amass_dir):
   np.testing.assert_array_equal(motion.pose_aa[:, 66:], 0.0)  # hands zeroed
 
 
+def test_read_amass_betas_of_shape_1_n(tmp_path):
+  """betas stored (1, N), as some exports do, read as (N,)."""
+  arrays, _, _ = _amass_arrays(np.random.default_rng(5), 60.0, 7, "smpl",
+                               "mocap_framerate")
+  arrays["betas"] = np.arange(10.0)[None]
+  motion = amass.read_amass(_write(tmp_path / "b" / "betas.npz", **arrays))
+  np.testing.assert_array_equal(motion.betas, np.arange(10.0))
+
+
 # ----------------------------------------------------------------------------
 # resample_qpos / resample_smpl directly.
 

@@ -135,7 +135,10 @@ def _read_metadata(path: str, npz) -> tuple[np.ndarray | None, str | None]:
   """betas and gender, best effort: they are not used (mean shape)."""
   betas = gender = None
   if "betas" in npz.files:
-    betas = check_array(path, "betas", _get(path, npz, "betas"), (None,))
+    raw = np.asarray(_get(path, npz, "betas"))
+    if raw.ndim == 2 and raw.shape[0] == 1:  # (1, N), as some exports store
+      raw = raw[0]
+    betas = check_array(path, "betas", raw, (None,))
   if "gender" in npz.files:
     try:
       g = npz["gender"]
