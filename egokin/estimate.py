@@ -425,8 +425,11 @@ def video_inputs(video: str, camera: str | None = None,
     if object_pose is None:
       raise ValueError("--object needs --object-pose (x,y,z,qw,qx,qy,qz or "
                        "an object CSV)")
-    names, poses = obs_objects.load_object_poses(object_pose, n,
-                                                 name=object_name)
+    # One clock: with a camera track, frame k is at its first time plus
+    # k / 30 s, and the object CSV's times count on it; without one, from 0.
+    t0 = float(feats["camera_time"][0]) if camera is not None else 0.0
+    names, poses = obs_objects.load_object_poses(
+        object_pose, n, name=object_name, times=t0 + np.arange(n) / 30.0)
     obj = np.asarray(poses[:, 0], np.float32)
     cls = objs.OBJECTS[names[0]].class_id
   one_hot = np.zeros((n, 4), np.float32)

@@ -218,3 +218,30 @@ def test_object_pose_string_and_csv(tmp_path):
   path.write_text("time,name,x,y,z,qw,qx,qy,qz\n0,sofa,0,0,0,1,0,0,0\n")
   with pytest.raises(FileFormatError, match=r"line 2, column 2 \('name'\)"):
     obs_objects.read_object_csv(path)
+
+
+def test_video_inputs_read_objects_on_the_camera_clock(tmp_path, monkeypatch):
+  """With a camera track whose clock starts at 100 s, frame k is at
+  100 + k/30 s and an object CSV on that clock is read there; without a
+  track, object times count from 0."""
+  from egokin import estimate
+  from egokin.features import extract
+  n = 60
+  feats = {"features": np.zeros((n, 4), np.float32),
+           "camera_time": 100.0 + np.arange(n) / 30.0,
+           "camera_pose": np.tile([0, 0, 1.6, 1, 0, 0, 0], (n, 1))}
+  monkeypatch.setattr(extract, "video_features", lambda *a, **k: feats)
+  path = tmp_path / "box.csv"
+  path.write_text("time,name,x,y,z,qw,qx,qy,qz\n"
+                  "100,box,0,0,0.8,1,0,0,0\n"
+                  "102,box,2,0,0.8,1,0,0,0\n")
+  got = estimate.video_inputs("v.mp4", "cam.csv", "box", str(path),
+                              encoder=object())
+  np.testing.assert_allclose(got["obj_pose"][[0, 30, 59], 0],
+                             [0.0, 1.0, 59 / 30], atol=1e-5)
+  path.write_text("time,name,x,y,z,qw,qx,qy,qz\n"
+                  "0,box,0,0,0.8,1,0,0,0\n2,box,2,0,0.8,1,0,0,0\n")
+  got = estimate.video_inputs("v.mp4", None, "box", str(path),
+                              encoder=object())
+  np.testing.assert_allclose(got["obj_pose"][[0, 30], 0], [0.0, 1.0],
+                             atol=1e-5)
