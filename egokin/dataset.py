@@ -272,9 +272,8 @@ def build_dataset(lib, out_dir: str, config: DatasetConfig = DatasetConfig(),
     flow_file = flow_lib.cache_path(dirs["flow"], video, flow_config)
     d = make_take(lib.clip(i), int(lib.action_id[i]), int(lib.obj_class[i]),
                   config, seed)
-    cam_file = os.path.join(dirs["camera"],
-                            render.safe_filename(take.name) + ".csv")
-    camera_lib.write_trajectory(cam_file, d["cam_pose"])
+    cam_file = write_camera_csv(dirs["camera"], take.name, d["cam_pose"],
+                                config)
     data[take.name] = d
     records.append({"name": take.name, "split": lib.split[i],
                     "frames": take.num_frames, "seed": seed,
@@ -296,6 +295,18 @@ def build_dataset(lib, out_dir: str, config: DatasetConfig = DatasetConfig(),
       "settings": settings, "dataset": DATASET_PICKLE, "meta": META_FILE,
       "features": None, "takes": records})
   return read_manifest(out_dir)
+
+
+def write_camera_csv(camera_dir: str, name: str, cam_pose: np.ndarray,
+                     config: DatasetConfig) -> str | None:
+  """A take's camera track as CAMERA_DIR/<name>.csv, or None under the
+  "disabled" preset (the no-camera ablation: its all-zero poses are no
+  trajectory, and the CSV reader rightly refuses zero quaternions)."""
+  if camera_lib.camera_error_preset(config.camera_noise).disabled:
+    return None
+  path = os.path.join(camera_dir, render.safe_filename(name) + ".csv")
+  camera_lib.write_trajectory(path, cam_pose)
+  return path
 
 
 def write_manifest(out_dir: str, payload: Mapping[str, Any]) -> None:

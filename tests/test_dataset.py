@@ -125,6 +125,24 @@ def test_relative_pose():
   assert np.all(dataset.relative_pose(frame, np.zeros((1, 7))) == 0.0)
 
 
+def test_camera_csv_reads_back_and_none_when_disabled(tmp_path):
+  """A take's camera CSV reads back its poses; the "disabled" preset (all
+  zeros, no trajectory) writes none."""
+  from egokin.observe import camera
+  n = 12
+  cam = np.tile([0.0, 0.0, 1.6, 1.0, 0.0, 0.0, 0.0], (n, 1))
+  cam[:, 0] = np.arange(n) / 30.0
+  path = dataset.write_camera_csv(str(tmp_path), "sit/01", cam,
+                                  dataset.DatasetConfig())
+  assert os.path.basename(path).endswith(".csv")
+  np.testing.assert_allclose(camera.read_trajectory(path).pose, cam,
+                             atol=1e-7)
+  assert dataset.write_camera_csv(
+      str(tmp_path), "sit-02", np.zeros((n, 7)),
+      dataset.DatasetConfig(camera_noise="disabled")) is None
+  assert not os.path.exists(tmp_path / "sit-02.csv")
+
+
 def test_config_checks():
   with pytest.raises(ValueError, match="camera error preset"):
     dataset.DatasetConfig(camera_noise="gps")
