@@ -5,7 +5,9 @@ frame to `size` and resamples it to `fps` (30 by default) by nearest frame in
 time: output frame k (time k / fps) is the source frame whose time
 i / src_fps is nearest (ties to the earlier), so a 60 fps video gives every
 second frame, a 15 fps one every frame twice, and n source frames give
-floor(n * fps / src_fps) output frames. Frames are RGB uint8.
+floor((n - 1/2) * fps / src_fps) + 1 output frames (every output time up to
+half a source interval past the last frame; 120 frames at 60 fps give 60,
+3 at 24 fps give 4). Frames are RGB uint8.
 
 `video_writer(path, fps, size)` is a context manager for writing a video
 atomically: frames go to a temporary file next to `path`, which replaces
@@ -110,8 +112,7 @@ def iter_video(path: str | os.PathLike,
         break
       out = None
       # Emit every output frame whose nearest source frame is i (ties go to
-      # the earlier frame, so n source frames give floor(n * fps / src_fps)
-      # output frames).
+      # the earlier frame; module doc for the count).
       while int(np.ceil(k * ratio - 0.5 - 1e-9)) == i:
         if out is None:
           if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
