@@ -429,7 +429,8 @@ def video_inputs(video: str, camera: str | None = None,
     # k / 30 s, and the object CSV's times count on it; without one, from 0.
     t0 = float(feats["camera_time"][0]) if camera is not None else 0.0
     names, poses = obs_objects.load_object_poses(
-        object_pose, n, name=object_name, times=t0 + np.arange(n) / 30.0)
+        object_pose, n, name=object_name,
+        times=t0 + np.arange(n) / obs_objects.FPS)
     obj = np.asarray(poses[:, 0], np.float32)
     cls = objs.OBJECTS[names[0]].class_id
   one_hot = np.zeros((n, 4), np.float32)

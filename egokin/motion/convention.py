@@ -43,8 +43,9 @@ EGOKIN = "egokin"  # egokin's z-up rest pose (egokin's model and memory)
 CONVENTIONS = (AUTHORS, EGOKIN)
 
 _R = C.SMPL_TO_MJ_ROT
-# Quaternion (wxyz) of R: +90 degrees about x.
+# Quaternions (wxyz) of R (+90 degrees about x) and of R^T.
 _QR = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+_QR_T = _QR * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def check_convention(convention: str) -> str:
@@ -79,17 +80,15 @@ def _quat_left(r: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _world_quats(q: np.ndarray, to_egokin: bool) -> np.ndarray:
   """World rotations: Q_E = Q_A R^T, Q_A = Q_E R."""
-  r = _QR * np.array([1.0, -1.0, -1.0, -1.0]) if to_egokin else _QR
-  return _quat_right(q, r)
+  return _quat_right(q, _QR_T if to_egokin else _QR)
 
 
 def _relative_poses(p: np.ndarray, to_egokin: bool) -> np.ndarray:
   """(T, 7K) poses in a body's frame: p_E = R p_A, Q_E = R Q_A."""
   x = np.asarray(p, np.float64).reshape(p.shape[0], -1, 7)
   m = _R if to_egokin else _R.T
-  r = _QR if to_egokin else _QR * np.array([1.0, -1.0, -1.0, -1.0])
   pos = x[..., :3] @ m.T
-  quat = _quat_left(r, x[..., 3:])
+  quat = _quat_left(_QR if to_egokin else _QR_T, x[..., 3:])
   quat = np.where(quat[..., :1] < 0, -quat, quat)
   out = np.concatenate([pos, quat], -1) * _valid(x[..., 3:])[..., None]
   return out.reshape(p.shape)
@@ -97,16 +96,14 @@ def _relative_poses(p: np.ndarray, to_egokin: bool) -> np.ndarray:
 
 def _local_quats(q: np.ndarray, to_egokin: bool) -> np.ndarray:
   """Parent-relative rotations: L_E = R L_A R^T (and back)."""
-  conj = np.array([1.0, -1.0, -1.0, -1.0])
-  left, right = (_QR, _QR * conj) if to_egokin else (_QR * conj, _QR)
+  left, right = (_QR, _QR_T) if to_egokin else (_QR_T, _QR)
   return _quat_right(_quat_left(left, q), right)
 
 
 def _hinges(angles: np.ndarray, to_egokin: bool) -> np.ndarray:
   """(..., 23, 3) z-y-x hinge angles of L_A -> those of R L_A R^T."""
-  m = _f32(_R if to_egokin else _R.T)
-  local = rot.quat_to_matrix(rot.euler_zyx_to_quat(_f32(angles)))
-  out = rot.quat_to_euler_zyx(rot.matrix_to_quat(m @ local @ m.T))
+  local = np.asarray(rot.euler_zyx_to_quat(_f32(angles)), np.float64)
+  out = rot.quat_to_euler_zyx(_f32(_local_quats(local, to_egokin)))
   return np.asarray(out, np.float64)
 
 
