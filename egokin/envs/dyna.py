@@ -211,10 +211,7 @@ class DynaEnv:
     q1 = jnp.where(diverged, target, q1)
     v1 = jnp.where(diverged, 0.0, v1)
     r, terms, err = self.reward(q1, v1, target, clip, frame1)
-    # A diverged step earns nothing: its stand-in state (the reference pose,
-    # at rest) would otherwise score a near-perfect reward.
-    r = jnp.where(diverged, 0.0, r)
-    terms = {n: jnp.where(diverged, 0.0, t) for n, t in terms.items()}
+    r, terms = rewards.zero_if_diverged(diverged, r, terms)
     steps = info["steps"] + 1
     fell = (err > self.cfg.fall_distance) | diverged
     truncated = ((frame1 >= lib.lengths[clip] - 1)

@@ -301,10 +301,7 @@ class ImitationEnv:
     qpos = jnp.where(diverged, self.library.qpos[clip, frame1], qpos)
     qvel = jnp.where(diverged, 0.0, qvel)
     r, terms, err = self._reward(qpos, qvel, action, clip, frame1)
-    # A diverged step earns nothing: its stand-in state (the reference pose,
-    # at rest) would otherwise score a near-perfect reward.
-    r = jnp.where(diverged, 0.0, r)
-    terms = {n: jnp.where(diverged, 0.0, t) for n, t in terms.items()}
+    r, terms = rewards.zero_if_diverged(diverged, r, terms)
     steps = info["steps"] + 1
     fell = (err > self.cfg.fall_distance) | diverged
     truncated = ((frame1 >= self.library.lengths[clip] - 1)

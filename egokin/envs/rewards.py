@@ -67,3 +67,11 @@ def compute_reward(distances: dict[str, jnp.ndarray], cfg: RewardConfig):
     total = total + w * terms[name]
     wsum += w
   return total / wsum, terms
+
+
+def zero_if_diverged(diverged, reward, terms: dict[str, jnp.ndarray]):
+  """(reward, terms) with zeros where the step diverged: its stand-in state
+  (the reference pose, at rest) would otherwise score a near-perfect
+  reward."""
+  return (jnp.where(diverged, 0.0, reward),
+          {n: jnp.where(diverged, 0.0, t) for n, t in terms.items()})
