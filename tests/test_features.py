@@ -136,6 +136,22 @@ def test_camera_window_index():
       rows, [[0, 0, 0], [0, 0, 1], [0, 1, 2], [3, 3, 3], [3, 3, 4]])
   np.testing.assert_array_equal(
       train_lib.camera_window_index(np.array([0, 1]), 1), [[0], [1]])
+  # Two intervals up to the current one and two after it, clamped at each
+  # take's last frame too (takes of 3 and 2 frames).
+  rows = train_lib.camera_window_index(np.array([0, 1, 2, 0, 1]), 2, 2)
+  np.testing.assert_array_equal(
+      rows, [[0, 0, 1, 2], [0, 1, 2, 2], [1, 2, 2, 2],
+             [3, 3, 4, 4], [3, 4, 4, 4]])
+
+
+def test_camera_lookahead_needs_a_camera_window():
+  assert train_lib.FeatureConfig(camera_window=8,
+                                 camera_lookahead=4).camera_intervals == 12
+  assert train_lib.FeatureConfig().camera_intervals == 0
+  with pytest.raises(ValueError, match="camera_lookahead needs"):
+    train_lib.FeatureConfig(camera_lookahead=2)
+  with pytest.raises(ValueError, match=">= 0"):
+    train_lib.FeatureConfig(camera_window=2, camera_lookahead=-1)
 
 
 def test_camera_input_standardizes_and_mirrors():
@@ -168,6 +184,21 @@ def test_camera_filter_recovers_a_linear_track_model():
   np.testing.assert_allclose(train_lib.apply_camera_filter(f, data), targets,
                              atol=1e-4)
   assert train_lib.fit_camera_filter(data._replace(camera=None), 2) is None
+  # A target that needs the next interval: only a filter that looks ahead
+  # fits it (the causal one cannot; the takes' last frames, where the window
+  # is clamped, are left out of the check).
+  ahead = train_lib.camera_window_index(frame, 1, 1)
+  later = cam[ahead[:, 1]] - 2.0
+  f1 = train_lib.fit_camera_filter(data._replace(targets=later), 1, 1,
+                                   ridge=0.0)
+  np.testing.assert_allclose(
+      train_lib.apply_camera_filter(f1, data._replace(targets=later)), later,
+      atol=1e-4)
+  f0 = train_lib.fit_camera_filter(data._replace(targets=later), 2,
+                                   ridge=0.0)
+  inner = frame < 29
+  err = train_lib.apply_camera_filter(f0, data)[inner] - later[inner]
+  assert np.sqrt(np.mean(err ** 2)) > 0.5
 
 
 def test_camera_branch_is_what_fits_a_camera_target():
@@ -317,15 +348,18 @@ def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
 
 def test_camera_fused_encoder(tiny_dataset, tmp_path):
   """A camera_window encoder trains on the takes' cam_vels, refuses to run
-  without a camera track and reads one from `egokin features --camera`."""
+  without a camera track, sees exactly its window of the track (3 intervals
+  up to the current one and 1 after it) and reads one from
+  `egokin features --camera`."""
   from egokin import dataset
   from egokin.observe import camera as camera_lib
-  config = dataclasses.replace(TINY, steps=2, camera_window=3)
+  config = dataclasses.replace(TINY, steps=2, camera_window=3,
+                               camera_lookahead=1)
   run = str(tmp_path / "fused")
   ev = train_lib.train(config, tiny_dataset, run, progress=False)
   assert np.isfinite(ev["cnn"]["standardized"])
   enc = extract.load_encoder(run)
-  assert enc.config.camera_window == 3
+  assert enc.config.camera_window == 3 and enc.config.camera_lookahead == 1
   ds, manifest = dataset.load_dataset(tiny_dataset)
   files = manifest.takes["crouch-02"]
   flow = dataset.take_flow(files)
@@ -334,8 +368,13 @@ def test_camera_fused_encoder(tiny_dataset, tmp_path):
   cam = np.asarray(ds.takes["crouch-02"]["cam_vels"], np.float32)
   phi, vel = extract.encode_flow(enc, flow, cam)
   assert phi.shape == (flow.shape[0], 512) and vel.shape == (flow.shape[0], 6)
-  phi2, _ = extract.encode_flow(enc, flow, cam + 1.0)
-  assert np.max(np.abs(phi2 - phi)) > 1e-4  # the track is an input
+  k = 6  # the track's interval k is in the windows of frames k-1 .. k+2
+  bumped = cam.copy()
+  bumped[k] += 1.0
+  phi2, _ = extract.encode_flow(enc, flow, bumped)
+  changed = np.max(np.abs(phi2 - phi), axis=1) > 1e-5
+  np.testing.assert_array_equal(np.flatnonzero(changed),
+                                np.arange(k - 1, k + 3))
   with pytest.raises(ValueError, match="video has"):
     extract.encode_flow(enc, flow, cam[: flow.shape[0] // 2])
   out = tmp_path / "take.npz"

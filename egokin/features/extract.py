@@ -146,7 +146,8 @@ def encode_flow(encoder: Encoder, flow: np.ndarray,
           f"(camera_window={n}); pass the take's camera trajectory "
           "(`egokin features VIDEO --camera traj.csv`)")
     cam = align_camera(camera_vels, flow.shape[0])
-    rows = train_lib.camera_window_index(np.arange(flow.shape[0]), n)
+    rows = train_lib.camera_window_index(np.arange(flow.shape[0]), n,
+                                         encoder.config.camera_lookahead)
   windows = train_lib.flow_window(flow.shape[0], encoder.config.flow_stack)
   vel, phi = train_lib.predict(encoder.predict_fn, encoder.params,
                                encoder.stats, flow.astype(np.float16),

@@ -18,9 +18,12 @@ checkpoints every `checkpoint_every` steps under OUT/checkpoints/<step>/
 
 Camera fusion (`camera_window` = n > 0): the network also sees the
 take's camera track (`cam_vels`, the VIO-like estimate a deployed system
-has): its velocities over the n intervals ending with the current one
-(`camera_window_index`), standardized with the target statistics
-(`camera_input`). A monocular flow field fixes the translation only up to
+has): its velocities over the n intervals ending with the current one, and
+the `camera_lookahead` = m intervals after it (`camera_window_index`),
+standardized with the target statistics (`camera_input`). m = 0 keeps the
+encoder causal (a streaming system); m > 0 is for offline estimation from
+a recorded video and track, where the track after frame t is known (the
+features then lag the video by m frames in a live system). A monocular flow field fixes the translation only up to
 the scene's depth; the track gives the metric scale and the flow the
 current interval's detail, so the two together can be more precise than
 either.
@@ -40,9 +43,9 @@ estimate), two baselines a deployed system could run: the camera track's
 own velocity over the same interval, and its constant-velocity
 extrapolation (cam_vels[t-1]), and a linear filter of the track
 (`camera_window_linear`: ridge regression from the track's velocities over
-the last n intervals, the camera branch's input, to the head velocity, fit
-on the training split; n = `camera_window`, or `CAMERA_FILTER_WINDOW` for
-a flow-only model), what the track alone gives. Frame 0 of each take is left out for all of
+the camera branch's window, to the head velocity, fit on the training
+split; n = `camera_window` and m = `camera_lookahead`, or n =
+`CAMERA_FILTER_WINDOW`, m = 0 for a flow-only model), what the track alone gives. Frame 0 of each take is left out for all of
 them (the constant velocity baselines have no previous frame there). RMSEs are reported in
 physical units: `linear` over the 3 linear components (m/s), `angular`
 over the 3 angular ones (rad/s), and `standardized` over all 6 in units of
@@ -97,6 +100,7 @@ class FeatureConfig:
   flow_stack: int = 1  # consecutive flows per input (1 or 2)
   mirror: bool = False  # left-right mirror augmentation (probability 1/2)
   camera_window: int = 0  # camera-track intervals fed with the flow (0: flow only)
+  camera_lookahead: int = 0  # track intervals after the current one (0: causal)
   learning_rate: float = 1e-3  # adamw peak, warmup + cosine decay
   warmup_steps: int = 100
   weight_decay: float = 1e-4
@@ -122,12 +126,21 @@ class FeatureConfig:
     if not self.widths or any(w <= 0 for w in self.widths):
       raise ValueError(f"FeatureConfig.widths must be positive, got "
                        f"{self.widths}")
-    if self.camera_window < 0:
-      raise ValueError(f"FeatureConfig.camera_window must be >= 0, got "
-                       f"{self.camera_window}")
+    if self.camera_window < 0 or self.camera_lookahead < 0:
+      raise ValueError(f"FeatureConfig.camera_window and camera_lookahead "
+                       f"must be >= 0, got {self.camera_window}, "
+                       f"{self.camera_lookahead}")
+    if self.camera_lookahead and not self.camera_window:
+      raise ValueError("FeatureConfig.camera_lookahead needs a camera-fused "
+                       "encoder (camera_window > 0)")
     if self.learning_rate <= 0 or self.weight_decay < 0:
       raise ValueError("FeatureConfig: learning_rate must be > 0 and "
                        "weight_decay >= 0")
+
+  @property
+  def camera_intervals(self) -> int:
+    """Track intervals per example: camera_window + camera_lookahead."""
+    return self.camera_window + self.camera_lookahead if self.camera_window else 0
 
   def to_dict(self) -> dict[str, Any]:
     d = dataclasses.asdict(self)
@@ -300,22 +313,32 @@ def load_split(ds, manifest: dataset_lib.Manifest, names: Sequence[str],
                   else None)
 
 
-def camera_window_index(frame: np.ndarray, n: int) -> np.ndarray:
-  """Rows (M, n) of each example's camera-track window.
+def camera_window_index(frame: np.ndarray, n: int,
+                        lookahead: int = 0) -> np.ndarray:
+  """Rows (M, n + lookahead) of each example's camera-track window.
 
   Args:
     frame: (M,) frame index of each example in its take; the examples of a
-      take are consecutive rows (as `load_split` lays them out).
-    n: intervals per window.
+      take are consecutive rows with frames 0, 1, ... (as `load_split` lays
+      them out).
+    n: intervals up to and including the current one.
+    lookahead: intervals after the current one.
 
   Returns:
-    int32 row indices i-n+1 .. i of the same take (clamped at its frame 0),
-    oldest first.
+    int32 row indices i-n+1 .. i+lookahead of the same take (clamped at its
+    first and last frame), oldest first.
   """
   frame = np.asarray(frame, np.int64)
-  offsets = np.arange(1 - n, 1)[None, :]
-  rows = np.arange(frame.shape[0])[:, None]
-  return (rows + np.maximum(offsets, -frame[:, None])).astype(np.int32)
+  m = frame.shape[0]
+  rows = np.arange(m)
+  first = rows - frame
+  # A take's last row: the row before the next take's frame 0.
+  starts = np.flatnonzero(frame == 0)
+  ends = np.append(starts[1:], m) - 1
+  last = ends[np.searchsorted(starts, rows, side="right") - 1]
+  offsets = np.arange(1 - n, 1 + lookahead)[None, :]
+  return np.clip(rows[:, None] + offsets, first[:, None],
+                 last[:, None]).astype(np.int32)
 
 
 def camera_input(camera: jnp.ndarray, rows: jnp.ndarray, stats: Stats,
@@ -413,14 +436,14 @@ def learning_rate(config: FeatureConfig, step: int) -> float:
 def make_model(config: FeatureConfig) -> model_lib.FlowNet:
   return model_lib.make_model(config.widths, config.embed_dim, VEL_DIM,
                               config.stem_stride,
-                              VEL_DIM * config.camera_window)
+                              VEL_DIM * config.camera_intervals)
 
 
 def init_state(config: FeatureConfig, model: model_lib.FlowNet,
                optimizer: optax.GradientTransformation,
                input_shape: tuple[int, int, int]) -> dict[str, Any]:
   """{"step", "params", "opt_state"} at step 0; input_shape (H, W, C)."""
-  cam = (jnp.zeros((1, VEL_DIM * config.camera_window))
+  cam = (jnp.zeros((1, VEL_DIM * config.camera_intervals))
          if config.camera_window else None)
   params = model.init(jax.random.PRNGKey(config.seed),
                       jnp.zeros((1,) + tuple(input_shape)), cam)["params"]
@@ -462,8 +485,8 @@ def make_train_chunk(model: model_lib.FlowNet,
   v_all = jnp.asarray(data.targets, jnp.float32)
   if config.camera_window:
     cam_all = jnp.asarray(data.camera, jnp.float32)
-    cam_rows = jnp.asarray(camera_window_index(data.frame,
-                                               config.camera_window))
+    cam_rows = jnp.asarray(camera_window_index(
+        data.frame, config.camera_window, config.camera_lookahead))
   mean = jnp.asarray(stats.target_mean)
   std = jnp.asarray(stats.target_std)
   scale = jnp.asarray(stats.flow_scale)
@@ -566,34 +589,38 @@ BASELINES = ("constant_velocity", "zero_velocity", "mean_velocity",
 
 class CameraFilter(NamedTuple):
   """A linear filter of the camera track: head velocity (6,) =
-  [window (6n,), 1] @ weights."""
+  [window (6(n + m),), 1] @ weights."""
 
-  weights: np.ndarray  # (6n + 1, 6)
-  window: int  # n
+  weights: np.ndarray  # (6(n + m) + 1, 6)
+  window: int  # n, up to the current interval
+  lookahead: int = 0  # m, after it
 
 
-def _camera_design(data: FlowData, n: int) -> np.ndarray:
-  rows = camera_window_index(data.frame, n)
+def _camera_design(data: FlowData, n: int, lookahead: int) -> np.ndarray:
+  rows = camera_window_index(data.frame, n, lookahead)
   x = np.asarray(data.camera, np.float64)[rows].reshape(rows.shape[0], -1)
   return np.concatenate([x, np.ones((x.shape[0], 1))], axis=1)
 
 
-def fit_camera_filter(data: FlowData, n: int,
+def fit_camera_filter(data: FlowData, n: int, lookahead: int = 0,
                       ridge: float = 1e-3) -> CameraFilter | None:
-  """Ridge regression of the targets on the camera track's last n interval
-  velocities (frames t >= 1); None when `data` has no camera track."""
+  """Ridge regression of the targets on the camera track's velocities over
+  the last n intervals and the `lookahead` after them (frames t >= 1); None
+  when `data` has no camera track."""
   if data.camera is None:
     return None
   keep = data.frame >= 1
-  x = _camera_design(data, n)[keep]
+  x = _camera_design(data, n, lookahead)[keep]
   y = np.asarray(data.targets, np.float64)[keep]
   a = x.T @ x + ridge * x.shape[0] * np.eye(x.shape[1])
-  return CameraFilter(np.linalg.solve(a, x.T @ y).astype(np.float32), n)
+  return CameraFilter(np.linalg.solve(a, x.T @ y).astype(np.float32), n,
+                      lookahead)
 
 
 def apply_camera_filter(f: CameraFilter, data: FlowData) -> np.ndarray:
   """(M, 6) the filter's head velocities for every example of `data`."""
-  return (_camera_design(data, f.window) @ f.weights).astype(np.float32)
+  return (_camera_design(data, f.window, f.lookahead) @ f.weights
+          ).astype(np.float32)
 
 
 def _previous(x: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -623,16 +650,19 @@ def baseline_predictions(data: FlowData, train_mean: np.ndarray
 
 def evaluate(predict_fn, params, stats: Stats, data: FlowData,
              batch: int, camera_window: int = 0,
-             camera_filter: CameraFilter | None = None) -> dict[str, Any]:
+             camera_filter: CameraFilter | None = None,
+             camera_lookahead: int = 0) -> dict[str, Any]:
   """RMSE of the CNN and of the baselines on `data` (frames t >= 1).
 
   `camera_window` > 0: the encoder is camera-fused and sees `data.camera`
-  over that many intervals. `camera_filter` (`fit_camera_filter` on the
-  training split) adds the `camera_window_linear` baseline."""
+  over that many intervals up to the current one and `camera_lookahead`
+  after it. `camera_filter` (`fit_camera_filter` on the training split)
+  adds the `camera_window_linear` baseline."""
   require_camera(data, camera_window, "evaluate")
   cam = rows = None
   if camera_window:
-    cam, rows = data.camera, camera_window_index(data.frame, camera_window)
+    cam, rows = data.camera, camera_window_index(data.frame, camera_window,
+                                                 camera_lookahead)
   pred, _ = predict(predict_fn, params, stats, data.flows, data.windows,
                     batch, cam, rows)
   keep = data.frame >= 1
@@ -792,8 +822,10 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
   require_camera(train_data, config.camera_window,
                  f"{data_dir} (train split)")
   require_camera(test_data, config.camera_window, f"{data_dir} (test split)")
-  camera_filter = fit_camera_filter(
-      train_data, config.camera_window or CAMERA_FILTER_WINDOW)
+  camera_filter = (
+      fit_camera_filter(train_data, config.camera_window,
+                        config.camera_lookahead) if config.camera_window
+      else fit_camera_filter(train_data, CAMERA_FILTER_WINDOW))
   model = make_model(config)
   optimizer = make_optimizer(config)
   h, w = train_data.flows.shape[1:3]
@@ -831,14 +863,15 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
         last_saved = step
         ev = evaluate(predict_fn, state["params"], stats, test_data,
                       config.infer_batch, config.camera_window,
-                      camera_filter)
+                      camera_filter, config.camera_lookahead)
         _log_eval(writer, step, ev)
   finally:
     bar.close()
   if last_saved != step:
     save_checkpoint(out_dir, config, state, stats)
   ev = evaluate(predict_fn, state["params"], stats, test_data,
-                config.infer_batch, config.camera_window, camera_filter)
+                config.infer_batch, config.camera_window, camera_filter,
+                config.camera_lookahead)
   ev["step"] = step
   ev["data"] = os.path.abspath(data_dir)
   ev["train_takes"] = list(ds.train)
