@@ -4,7 +4,7 @@ the frozen UHC in simulation (the paper's inference, section 3.3).
 For a take's observations (image features phi_t, camera track h_t, object
 pose o_t, action one-hot; `egokin.policies.agent_centric`'s inputs, (T, ...)):
 
-    q_0 = pi_init(context)                          first pose
+    q_0, qd_0 = pi_init(context)                    first state (Alg. 2, l. 7-8)
     for t in 0 .. T-2:
       c_t = T_AC(q_t, inputs of frame t+1)          from the SIMULATED q_t
       a_t = mean of pi_step(h_t, c_t)
@@ -67,8 +67,10 @@ FALL_HEAD_HEIGHT = 0.5  # m: a simulated head lower than this has fallen
 
 def first_fall(head_height: np.ndarray,
                threshold: float = FALL_HEAD_HEIGHT) -> int | None:
-  """The first frame whose head height (T,) is below `threshold`, or None."""
-  low = np.flatnonzero(np.asarray(head_height) < threshold)
+  """The first frame whose head height (T,) is below `threshold` or not
+  finite (a diverged simulation), or None."""
+  h = np.asarray(head_height)
+  low = np.flatnonzero(~(h >= threshold))
   return int(low[0]) if low.size else None
 
 
@@ -229,6 +231,7 @@ def initial_pose(models: Models, inputs: Mapping[str, np.ndarray]):
 
 def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
                   qpos0: np.ndarray | None = None, scene=None,
+                  qvel0: np.ndarray | None = None,
                   progress: bool = False,
                   overlap: bool = True,
                   timings: dict | None = None) -> dict[str, np.ndarray]:
@@ -239,6 +242,8 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     inputs: (T, ...) arrays: features, cam_pose, obj_pose, obj_class,
       action (agent_centric's keys; cam_pose_prev is derived).
     qpos0: first pose (76,); default pi_init's.
+    qvel0: first velocity (75,); default pi_init's when it gives the pose
+      too, else zero (a given pose starts at rest unless this is passed).
     scene: a `build_scene` result holding the take's object (default: one
       built for it).
     progress: a progress bar over the frames.
@@ -250,7 +255,8 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
       MuJoCo substeps); `egokin bench estimate` reports the split.
   Returns:
     {"qpos": (T, 76) simulated, "target": (T, 76) kinematic targets (row 0
-    = qpos0), "obj_pose": (T, 7) the main object's simulated pose (zeros
+    = qpos0), "qvel0": (75,) the velocity the simulation started with,
+    "obj_pose": (T, 7) the main object's simulated pose (zeros
     without one), "object": name or "", "ctrl": (T - 1, 69) and "wrench":
     (T - 1, 6) the controls each frame applied (PD targets, root residual
     force in the heading frame: replayed from qpos0 through
@@ -267,8 +273,11 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     scene = build_scene([] if name is None else [name])
   m = scene.model
   if qpos0 is None:
-    qpos0, _ = initial_pose(models, inputs)
-  d = _start(scene, name, qpos0, inputs)
+    qpos0, v0 = initial_pose(models, inputs)
+    qvel0 = v0 if qvel0 is None else qvel0
+  qvel0 = (np.zeros(C.NV) if qvel0 is None
+           else np.asarray(qvel0, np.float64).reshape(C.NV))
+  d = _start(scene, name, qpos0, inputs, qvel0)
   step, packed = _step_fn(models), _packed(models)
   carry = models.policy.initial_carry(models.params)
   qpos = np.zeros((n, C.NQ))
@@ -316,19 +325,22 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
   fall = first_fall(head_z)
   if diverged is not None and (fall is None or diverged < fall):
     fall = diverged
-  return {"qpos": qpos, "target": target, "obj_pose": obj,
+  return {"qpos": qpos, "target": target, "qvel0": qvel0, "obj_pose": obj,
           "object": name or "", "ctrl": ctrl, "wrench": wrench,
           "head_height": head_z,
           "fell": fall is not None, "fall_frame": fall,
           "diverged": diverged}
 
 
-def _start(scene, name: str | None, qpos0: np.ndarray, inputs) -> mujoco.MjData:
-  """The loop's first state: qpos0, the object at its frame-0 pose, the PD
-  targets at qpos0's joints."""
+def _start(scene, name: str | None, qpos0: np.ndarray, inputs,
+           qvel0: np.ndarray | None = None) -> mujoco.MjData:
+  """The loop's first state: qpos0 (and qvel0, default rest), the object at
+  its frame-0 pose, the PD targets at qpos0's joints."""
   m = scene.model
   d = mujoco.MjData(m)
   d.qpos[:C.NQ] = qpos0
+  if qvel0 is not None:
+    d.qvel[:C.NV] = qvel0
   _place_object(m, d, scene, name, np.asarray(inputs["obj_pose"][0], np.float64))
   d.ctrl[:] = qpos0[7:]
   mujoco.mj_forward(m, d)
@@ -336,13 +348,15 @@ def _start(scene, name: str | None, qpos0: np.ndarray, inputs) -> mujoco.MjData:
 
 
 def replay(scene, inputs: Mapping[str, np.ndarray], qpos0: np.ndarray,
-           ctrl: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+           ctrl: np.ndarray, wrench: np.ndarray,
+           qvel0: np.ndarray | None = None) -> np.ndarray:
   """The physics of an `estimate_take` result alone: its controls ("ctrl",
-  "wrench") replayed on C MuJoCo from the same first state (qpos0 and the
-  take's object pose), no policy. Returns qpos (T, 76), `estimate_take`'s
+  "wrench") replayed on C MuJoCo from the same first state (qpos0, qvel0 =
+  its "qvel0", default rest, and the take's object pose), no policy. Returns qpos (T, 76), `estimate_take`'s
   own when given its result's controls (C MuJoCo is deterministic); the bare
   physics `egokin bench estimate` times against the pipeline."""
-  d = _start(scene, main_object(inputs), np.asarray(qpos0, np.float64), inputs)
+  d = _start(scene, main_object(inputs), np.asarray(qpos0, np.float64), inputs,
+             None if qvel0 is None else np.asarray(qvel0, np.float64))
   root = int(scene.ids.pelvis)
   qpos = np.zeros((len(ctrl) + 1, C.NQ))
   qpos[0] = d.qpos[:C.NQ]
@@ -365,28 +379,41 @@ def _object_pose(m, d, scene, name) -> np.ndarray:
 def make_batch_estimator(env, models: Models, num_steps: int):
   """Jitted MJX estimator over takes of a `DynaEnv` (the same policy
   functions as `estimate_take`; the env's UHC, `DynaEnv.simulate`):
-  (params, clips (B,), qpos0 (B, 76)) -> simulated qpos (B, num_steps + 1,
-  76) and kinematic targets (B, num_steps, 76). A take's fall: `first_fall`
-  of `head_heights(qpos)` (the same test as `estimate_take`)."""
+  (params, clips (B,), qpos0 (B, 76)[, qvel0 (B, 75), default rest]) ->
+  simulated qpos (B, num_steps + 1, 76) and kinematic targets (B,
+  num_steps, 76). Each take's object starts at
+  its estimated first-frame pose (the env's `inputs["obj_pose"][clip, 0]`,
+  what `estimate_take` places), not at the library's ground truth. A
+  diverged take keeps NaN from the frame it diverged (`physics.diverged`).
+  A take's fall: `first_fall` of `head_heights(qpos)` (the same test as
+  `estimate_take`; a non-finite height counts as a fall)."""
   policy = models.policy
   step_v = jax.vmap(policy.step, (None, 0, 0))
 
-  def run(params, clips, qpos0):
-    s = jax.vmap(lambda c, q: env.reset_to(c, 0, qpos=q))(clips, qpos0)
+  def run(params, clips, qpos0, qvel0=None):
+    obj0 = env.inputs["obj_pose"][clips, 0]
+    qvel0 = (jnp.zeros((clips.shape[0], C.NV)) if qvel0 is None else qvel0)
+    s = jax.vmap(lambda c, q, v, o: env.reset_to(c, 0, qpos=q, qvel=v,
+                                                 obj_pose=o))(
+        clips, qpos0, qvel0, obj0)
     h = jnp.broadcast_to(policy.initial_carry(params),
                          (clips.shape[0],) + policy.initial_carry(params).shape)
 
     def body(c, _):
-      s, h = c
+      s, h, dead = c
       h, mean = step_v(params, h, s.obs)
       d, tgt = jax.vmap(env.simulate)(s.data, mean)
+      # Once diverged, a take stays NaN (its later frames mean nothing).
+      dead = dead | physics.diverged(d.qpos, d.qvel)
+      q_out = jnp.where(dead[:, None], jnp.nan, d.qpos[:, :C.NQ])
       frame = jnp.minimum(s.info["frame"] + 1,
                           env.library.lengths[s.info["clip"]] - 1)
       obs = jax.vmap(env.observe)(d.qpos[:, :C.NQ], s.info["clip"], frame)
       s = s.replace(data=d, obs=obs, info=dict(s.info, frame=frame))
-      return (s, h), (d.qpos[:, :C.NQ], tgt)
+      return (s, h, dead), (q_out, tgt)
 
-    _, (qs, tgts) = jax.lax.scan(body, (s, h), None, length=num_steps)
+    dead = jnp.zeros(clips.shape, bool)
+    _, (qs, tgts) = jax.lax.scan(body, (s, h, dead), None, length=num_steps)
     qpos = jnp.concatenate([s.data.qpos[None, :, :C.NQ], qs], 0)
     return jnp.swapaxes(qpos, 0, 1), jnp.swapaxes(tgts, 0, 1)
 

@@ -101,6 +101,18 @@ def test_estimate_pads_takes_to_shared_lengths(monkeypatch):
   again = estimate.replay(scene, {k: v[:20] for k, v in inputs.items()}, q0,
                           longer["ctrl"], longer["wrench"])
   np.testing.assert_array_equal(again, longer["qpos"])
+  np.testing.assert_array_equal(longer["qvel0"], 0.0)  # a given pose: at rest
+  # Without a first pose, pi_init gives the first state, pose and velocity
+  # (Alg. 2, lines 7-8); the replay from that state is the loop's physics.
+  short_in = {k: v[:8] for k, v in inputs.items()}
+  own = estimate.estimate_take(models, short_in, scene=scene)
+  p0, v0 = estimate.initial_pose(models, short_in)
+  np.testing.assert_array_equal(own["qpos"][0], p0)
+  np.testing.assert_array_equal(own["qvel0"], v0)
+  assert np.any(v0 != 0.0)
+  np.testing.assert_array_equal(
+      estimate.replay(scene, short_in, p0, own["ctrl"], own["wrench"],
+                      own["qvel0"]), own["qpos"])
   # A simulation that diverges at frame k is a fall there: the frames
   # before it are the loop's own, the last sound one is held after it, the
   # controls from the diverging step on are zero, and nothing is NaN. A NaN

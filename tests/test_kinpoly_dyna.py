@@ -203,6 +203,17 @@ def test_observation_is_t_ac_of_the_simulated_state(setup):
   s = env.reset_to(0, 0, qpos=q0)
   np.testing.assert_allclose(s.data.qpos[:C.NQ], q0)
   np.testing.assert_array_equal(s.data.qvel[:C.NV], 0.0)
+  # The sit take's chair: where the library has it (ground truth), or at an
+  # estimated pose passed in (what the batched estimator places).
+  sit = int(np.flatnonzero(np.asarray(lib2.obj_class) >= 0)[0])
+  slot = int(np.argmin(np.linalg.norm(
+      np.asarray(env.reset_to(sit, 0).data.mocap_pos)
+      - np.asarray(lib2.obj_pose[sit, 0, :3]), axis=-1)))
+  est = np.asarray(lib2.obj_pose[sit, 0]) + np.array(
+      [0.3, -0.2, 0, 0, 0, 0, 0], np.float32)
+  s = env.reset_to(sit, 0, obj_pose=est)
+  np.testing.assert_allclose(s.data.mocap_pos[slot], est[:3], atol=1e-6)
+  np.testing.assert_allclose(s.data.mocap_quat[slot], est[3:], atol=1e-6)
 
 
 def test_mujoco_backend_steps_c_mujoco(setup):

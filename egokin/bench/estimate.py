@@ -81,7 +81,8 @@ def replay_physics(scene, inputs: dict, qpos0: np.ndarray, result: dict
   """Seconds of `estimate.replay` of an `estimate_take` result: the same
   frames' physics without the policy."""
   t0 = time.perf_counter()
-  estimate.replay(scene, inputs, qpos0, result["ctrl"], result["wrench"])
+  estimate.replay(scene, inputs, qpos0, result["ctrl"], result["wrench"],
+                  result["qvel0"])
   return time.perf_counter() - t0
 
 

@@ -163,15 +163,19 @@ class DynaEnv:
     return State(data=data, obs=obs, reward=jnp.zeros(()),
                  done=jnp.zeros(()), metrics=self._zero_metrics(), info=info)
 
-  def reset_to(self, clip, frame, qpos=None, key=None) -> State:
+  def reset_to(self, clip, frame, qpos=None, key=None,
+               obj_pose=None, qvel=None) -> State:
     """A state at (clip, frame) in the take's pose (or `qpos`, e.g. the init
-    model's estimate, at rest velocity)."""
+    model's estimate, at rest velocity or `qvel`), its object where the
+    library has it (or at `obj_pose` (7,), e.g. the estimated first-frame
+    pose)."""
     clip = jnp.asarray(clip, jnp.int32)
     frame = jnp.asarray(frame, jnp.int32)
-    data = self._sim._init_data(clip, frame, jnp.zeros((), bool))
+    data = self._sim._init_data(clip, frame, jnp.zeros((), bool), obj_pose)
     if qpos is not None:
       data = data.replace(qpos=data.qpos.at[:C.NQ].set(qpos),
-                          qvel=data.qvel.at[:C.NV].set(0.0),
+                          qvel=data.qvel.at[:C.NV].set(
+                              0.0 if qvel is None else qvel),
                           ctrl=jnp.asarray(qpos)[7:])
     return self._state(data, clip, frame,
                        jax.random.PRNGKey(0) if key is None else key)

@@ -188,8 +188,12 @@ class ImitationEnv:
                                < self.cfg.standing_start_prob)
     return slot, clip, frame, standing
 
-  def _object_placement(self, clip, frame):
-    """mocap_pos / mocap_quat (nmocap, 3/4) and the box's qpos (7,)."""
+  def _object_placement(self, clip, frame, obj_pose=None):
+    """mocap_pos / mocap_quat (nmocap, 3/4) and the box's qpos (7,).
+
+    `obj_pose` (7,): the object's pose to place instead of the library's
+    (e.g. a detector's first-frame estimate at test time), as its base pose
+    and the box's."""
     nm = self.mx.nmocap
     park = jnp.asarray(PARK_POSITION, jnp.float32)
     pos = jnp.tile(park, (nm, 1)) + jnp.arange(nm)[:, None] * jnp.array(
@@ -200,6 +204,8 @@ class ImitationEnv:
     cls = self.library.obj_class[clip]
     pose0 = self.library.obj_pose[clip, 0]
     pose_t = self.library.obj_pose[clip, frame]
+    if obj_pose is not None:
+      pose0 = pose_t = jnp.asarray(obj_pose, jnp.float32)
     box_q = jnp.concatenate([pos[0] + jnp.array([0.0, 5.0, 0.12]),
                              jnp.array([1.0, 0.0, 0.0, 0.0])])
     slot = jnp.asarray(self._mocap_of_class)[jnp.maximum(cls, 0)]
@@ -215,7 +221,7 @@ class ImitationEnv:
     box_q = jnp.where(present & is_box, pose_t, box_q)
     return pos, quat, box_q
 
-  def _init_data(self, clip, frame, standing):
+  def _init_data(self, clip, frame, standing, obj_pose=None):
     ref_q = self.library.qpos[clip, frame]
     ref_v = self.library.qvel[clip, frame]
     stand_q = jnp.concatenate([
@@ -223,7 +229,7 @@ class ImitationEnv:
         rot.heading_quat(ref_q[3:7]), jnp.zeros(C.NU)])
     q_h = jnp.where(standing, stand_q, ref_q)
     v_h = jnp.where(standing, jnp.zeros_like(ref_v), ref_v)
-    mpos, mquat, box_q = self._object_placement(clip, frame)
+    mpos, mquat, box_q = self._object_placement(clip, frame, obj_pose)
     d = self._data0
     qpos = d.qpos.at[:C.NQ].set(q_h)
     qvel = d.qvel.at[:C.NV].set(v_h)
