@@ -33,9 +33,12 @@ of PT): the object's geoms get that collision margin in a private copy of the
 model, so MuJoCo reports contacts up to 5 mm apart. PT counts only contacts
 with negative distance, so the margin does not change it.
 
-S_inter signals (FACTS): sit = the chair touches the pelvis, a hip or the
-torso in some frame; push = the box's final horizontal displacement > 0.1 m;
-avoid = no humanoid-obstacle touch and a final head position error < 0.5 m;
+S_inter signals (FACTS, with the bodies and displacement of the authors'
+evaluation script): sit = the chair touches the pelvis, a hip, the torso or
+the spine in some frame; push = the box moved > 0.1 m from its first-frame
+position in some frame (3-D); avoid = no obstacle touch by a leg or trunk
+body (`AVOID_BODIES`, pelvis to chest) and a final head position error
+< 0.5 m;
 step = a foot (ankle or toe body) touches the platform and the pelvis rises
 > 0.1 m above its first frame. A fall (`fell=True`) or any fail-safe reset
 (`resets > 0`) makes it a failure. `fell=None` means the method does not
@@ -51,7 +54,8 @@ placed it (for a simulated method: where the simulator had it). Static objects
 centre. Without it, the ground-truth pose (`obj_pose_gt`, else `obj_pose`) is
 used for the static objects, which do not move; the box then stays at its
 first ground-truth pose, and push success is None (not measurable without a
-box trajectory) rather than a failure.
+box trajectory) rather than a failure, unless the take failed anyway (a fall
+or a reset makes it 0, as for every class).
 """
 
 from __future__ import annotations
@@ -76,7 +80,12 @@ from egokin.observe.render import set_frame
 # Pose-error keys of `metrics.compute_all`, then the scene ones, table order.
 METRIC_KEYS = ("root_error", "cam_error", "mpjpe", "global_mpjpe",
                "accel_error", "foot_skating", "foot_skating_gt", "penetration")
-SIT_BODIES = ("Pelvis", "L_Hip", "R_Hip", "Torso")
+# The bodies whose contact with the object counts, as in the authors'
+# evaluation script (their geoms 1, 2, 6, 10, 11 for sit and 1-12 for
+# avoid, one geom per body in this body order; arms and head brushing the
+# obstacle do not fail an avoid take).
+SIT_BODIES = ("Pelvis", "L_Hip", "R_Hip", "Torso", "Spine")
+AVOID_BODIES = C.MJ_NAMES[:12]  # Pelvis .. Chest: legs and trunk
 LOCOMOTION = C.LOCOMOTION  # the per-class key of the takes without an action
 SUCCESS_CLASSES = C.SUCCESS_CLASSES
 FOOT_BODIES = ("L_Ankle", "L_Toe", "R_Ankle", "R_Toe")
@@ -119,8 +128,8 @@ class FrameSignals:
   body_pos: np.ndarray  # (T, 24, 3) world, MuJoCo body order
   body_quat: np.ndarray  # (T, 24, 4) wxyz
   depths: np.ndarray  # (T, C) humanoid-vs-scene penetration depths, m
-  sit_touch: np.ndarray  # (T,) bool: object touches pelvis / hips / torso
-  object_touch: np.ndarray  # (T,) bool: object touches any humanoid geom
+  sit_touch: np.ndarray  # (T,) bool: object touches pelvis / hips / torso / spine
+  object_touch: np.ndarray  # (T,) bool: object touches a leg or trunk geom (AVOID_BODIES)
   foot_touch: np.ndarray  # (T,) bool: object touches an ankle / toe geom
 
 
@@ -210,7 +219,8 @@ def frame_signals(qpos: np.ndarray, obj: str | None,
   target = np.zeros(m.ngeom, bool)
   if obj is not None:
     target[ids.object_geoms[obj]] = True
-  groups = {"sit": _body_geom_mask(m, ids, SIT_BODIES), "all": human,
+  groups = {"sit": _body_geom_mask(m, ids, SIT_BODIES),
+            "all": _body_geom_mask(m, ids, AVOID_BODIES),
             "foot": _body_geom_mask(m, ids, FOOT_BODIES)}
   # `set_frame` places all K objects of the scene each frame: the take's from
   # `obj_pose`, the others (a user's scene may hold more) where they were built.
@@ -271,10 +281,11 @@ def _interaction(gt: GroundTruth, sig: FrameSignals, pred_qpos, box_pose,
     info = {"touch_frames": int(sig.sit_touch.sum())}
     ok = metrics.sit_success(sig.sit_touch, failed)
   elif gt.action == "push":
-    if box_pose is None:
-      return None, {"note": "no predicted box trajectory"}
-    info = {"box_displacement": float(np.linalg.norm(
-        box_pose[-1, :2] - box_pose[0, :2]))}
+    if box_pose is None:  # a fall or reset still fails the take
+      return (False if failed else None), {
+          "note": "no predicted box trajectory"}
+    info = {"box_displacement": float(np.max(np.linalg.norm(
+        box_pose[:, :3] - box_pose[:1, :3], axis=-1)))}
     ok = metrics.push_success(box_pose[:, :3], failed)
   elif gt.action == "avoid":
     head = sig.body_pos[:, C.HEAD_ID]

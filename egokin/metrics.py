@@ -37,7 +37,7 @@ TOES = (10, 11)  # L_Toe, R_Toe
 FOOT_HEIGHT_THRESHOLD = 0.033  # m; H of the foot-skating weight 2 - 2^(h / H).
 ROOT_HEIGHT_THRESHOLD = 0.65  # m; frames with a lower pelvis do not count as skating.
 PENETRATION_TOLERANCE = 0.005  # m; penetration below this depth is free.
-PUSH_MIN_DISPLACEMENT = 0.1  # m; horizontal box displacement for a successful push.
+PUSH_MIN_DISPLACEMENT = 0.1  # m; box displacement (max over frames) for a successful push.
 AVOID_MAX_HEAD_ERROR = 0.5  # m; final head position error for a successful avoid.
 STEP_MIN_PELVIS_RISE = 0.1  # m; pelvis rise above its first frame for a successful step.
 
@@ -425,7 +425,10 @@ def _check_fell(fell) -> jax.Array:
 
 @jax.jit
 def sit_success(chair_touch_pelvis_hips_torso: jax.Array, fell) -> jax.Array:
-  """Sit succeeds if the chair touches the pelvis, a hip or the torso in any frame.
+  """Sit succeeds if the chair touches the pelvis, a hip or the trunk in any frame.
+
+  (`egokin.evaluation.SIT_BODIES`: pelvis, hips, torso and spine, as the
+  authors' script counts.)
 
   Args:
     chair_touch_pelvis_hips_torso: (T,) bool, chair in contact with pelvis / hips /
@@ -441,10 +444,10 @@ def sit_success(chair_touch_pelvis_hips_torso: jax.Array, fell) -> jax.Array:
 
 @jax.jit
 def push_success(box_pos: jax.Array, fell) -> jax.Array:
-  """Push succeeds if the box's final HORIZONTAL (xy) displacement exceeds 0.1 m.
+  """Push succeeds if the box moved more than 0.1 m from where it started.
 
-  Displacement = ||box_pos[-1, :2] - box_pos[0, :2]||; vertical motion (settling,
-  being lifted) does not count as pushing.
+  Displacement = max over frames of ||box_pos[t] - box_pos[0]|| (3-D), the
+  authors' evaluation script's rule: moved away and back still counts.
 
   Args:
     box_pos: (T, 3) box position (m).
@@ -454,7 +457,7 @@ def push_success(box_pos: jax.Array, fell) -> jax.Array:
     () bool.
   """
   box_pos = _check_shape("box_pos", box_pos, ("T", 3))
-  moved = jnp.linalg.norm(box_pos[-1, :2] - box_pos[0, :2])
+  moved = jnp.max(jnp.linalg.norm(box_pos - box_pos[:1], axis=-1))
   return (moved > PUSH_MIN_DISPLACEMENT) & ~_check_fell(fell)
 
 

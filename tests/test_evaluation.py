@@ -165,6 +165,9 @@ def test_push_needs_the_box_trajectory():
   assert row["success"] is False
   assert row["signals"]["box_displacement"] == pytest.approx(0.0)
   assert evaluation.evaluate_take(q, take)["success"] is None
+  # Without a box trajectory a fall or a reset still fails the take.
+  assert evaluation.evaluate_take(q, take, fell=True)["success"] is False
+  assert evaluation.evaluate_take(q, take, resets=2)["success"] is False
 
 
 def test_avoid_head_error_and_obstacle_contact():
@@ -180,6 +183,12 @@ def test_avoid_head_error_and_obstacle_contact():
   near = np.tile([0.0, -0.3, 0.0, 1.0, 0.0, 0.0, 0.0], (T, 1))  # in the legs
   row = evaluation.evaluate_take(q, take, near)
   assert row["success"] is False and row["signals"]["touch_frames"] == T
+  # Raised beside the rest pose's left hand (x 0.77 m, 1.38 m up): only the
+  # arm is inside it, which the authors' rule (legs and trunk) lets pass.
+  by_hand = np.tile([0.9, 0.08, 1.0, 1.0, 0.0, 0.0, 0.0], (T, 1))
+  row = evaluation.evaluate_take(q, take, by_hand)
+  assert row["penetration"] > 0.0  # the hand is in the obstacle
+  assert row["success"] is True and row["signals"]["touch_frames"] == 0
 
 
 def test_step_needs_foot_contact_and_a_rise():

@@ -294,13 +294,16 @@ def test_sit_success():
   assert not bool(metrics.sit_success(np.zeros(3, bool), False))
 
 
-def test_push_success_is_horizontal():
+def test_push_success_is_the_largest_displacement():
+  # The authors' rule: max over frames of the 3-D distance from frame 0.
   box = np.zeros((3, 3))
   box[-1] = [0.08, 0.08, 0.0]  # |(0.08, 0.08)| = 0.113 > 0.1
   assert bool(metrics.push_success(box, False))
   assert not bool(metrics.push_success(box, True))
-  box[-1] = [0.05, 0.0, 0.5]  # lifted 0.5 m but only 0.05 m sideways
+  box[-1] = [0.05, 0.0, 0.05]  # 0.071 < 0.1
   assert not bool(metrics.push_success(box, False))
+  box[1] = [0.0, 0.06, 0.09]  # 0.108 at frame 1, back by the end: counts
+  assert bool(metrics.push_success(box, False))
 
 
 def test_avoid_success():
