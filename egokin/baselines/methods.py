@@ -73,6 +73,7 @@ def _posereg(checkpoint: str | None):
 
 def _egopose(checkpoint: str | None):
   # pylint: disable=import-outside-toplevel
+  from egokin import estimate
   from egokin.report import methods
   from egokin.train import egopose
   # pylint: enable=import-outside-toplevel
@@ -87,8 +88,11 @@ def _egopose(checkpoint: str | None):
     if obs["obj_class"] < 0:
       obs.pop("obj_pose")
     out = egopose.predict_egopose(model, obs)
+    # The report's one fall rule (`estimate.first_fall`, as for the other
+    # simulated rows); a fail-safe reset counts as a failure on its own.
+    fell = estimate.first_fall(estimate.head_heights(out["qpos"])) is not None
     return {"qpos": out["qpos"], "obj_pose": out["obj_pose"],
-            "fell": False, "resets": out["resets"]}
+            "fell": fell, "resets": out["resets"]}
 
   return methods.Method(
       "egopose", predict, checkpoints=(path, model.config.data.posereg),

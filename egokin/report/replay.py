@@ -6,11 +6,15 @@ object placed as at frame 0), and for t = 0 .. T-2 asks the controller
 (`egokin.policies.uhc.uhc_control`, jitted once) for the PD targets and root
 wrench that track `target_qpos[t + 1]`, then advances one 30 Hz policy step
 (`egokin.physics.mujoco_policy_step`, 15 substeps). The simulated motion has
-T frames (frame 0 = the start). The humanoid has fallen when its mean body
-position error to the target exceeds `ImitationConfig.fall_distance` (0.5 m,
-as in training) or the state diverges (`physics.diverged_np`, the envs'
-rule); the simulation then stops and the last pose is held, so the errors
-count the fall.
+T frames (frame 0 = the start). A fall is judged as for every closed-loop
+row of the report (`egokin.estimate.estimate_take`): the simulated head
+below `estimate.FALL_HEAD_HEIGHT` (0.5 m) in some frame, or a diverged state
+(`physics.diverged_np`, the envs' rule). The simulation runs to the take's
+end after a fall, as `estimate_take` does, so a fallen humanoid's motion
+counts in E_acc, FS and PT; only a diverged state stops it, its last sound
+pose held from there. The frame where the mean body-position error to the
+target first exceeds `ImitationConfig.fall_distance` (0.5 m, the training
+env's termination) is returned too, as `tracking_lost_frame`.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import jax
 import mujoco
 import numpy as np
 
-from egokin import evaluation, physics
+from egokin import estimate, evaluation, physics
 from egokin.envs.imitation import ImitationConfig
 from egokin.model import smpl_constants as C
 from egokin.motion.synth import compute_qvel
@@ -51,7 +55,8 @@ def simulate(uhc, target_qpos: np.ndarray, obj: str | None = None,
 
   Returns:
     {"qpos": (T, 76), "obj_pose": (T, 7) the object's simulated pose (None
-    without an object), "fell": bool, "fall_frame": int | None}.
+    without an object), "fell": bool, "fall_frame": int | None,
+    "tracking_lost_frame": int | None}.
   """
   target = np.asarray(target_qpos, np.float64)
   n = target.shape[0]
@@ -64,7 +69,7 @@ def simulate(uhc, target_qpos: np.ndarray, obj: str | None = None,
   qpos = np.repeat(target[:1], n, 0)
   box = scene.ids.box_qpos_adr if obj == "box" else -1
   obj_out = None if obj is None else np.repeat(obj_pose[:1], n, 0)
-  fall, last = None, 0  # last: the last simulated frame written
+  diverged, lost, last = None, None, 0  # last: the last frame written
   for t in range(n - 1):
     ctrl, wrench = control(uhc, d.qpos[:C.NQ].astype(np.float32),
                            d.qvel[:C.NV].astype(np.float32),
@@ -74,22 +79,25 @@ def simulate(uhc, target_qpos: np.ndarray, obj: str | None = None,
                                root_body=int(scene.ids.pelvis),
                                n_substeps=scene.options.n_substeps)
     if physics.diverged_np(d.qpos, d.qvel):
-      fall = t + 1
+      diverged = t + 1
       break
     last = t + 1
     qpos[last] = d.qpos[:C.NQ]
     if box >= 0:
       obj_out[last] = d.qpos[box:box + 7]
-    pos, _ = evaluation.body_poses(qpos[last:last + 1])
-    if np.mean(np.linalg.norm(pos[0] - ref_pos[last], axis=-1)) \
-        > FALL_DISTANCE:
-      fall = last
-      break
-  qpos[last + 1:] = qpos[last]  # after a fall: the last pose held
+    if lost is None:
+      pos, _ = evaluation.body_poses(qpos[last:last + 1])
+      if np.mean(np.linalg.norm(pos[0] - ref_pos[last], axis=-1)) \
+          > FALL_DISTANCE:
+        lost = last
+  qpos[last + 1:] = qpos[last]  # after a divergence: the last sound pose
   if obj_out is not None:
     obj_out[last + 1:] = obj_out[last]
+  fall = estimate.first_fall(estimate.head_heights(qpos))
+  if diverged is not None and (fall is None or diverged < fall):
+    fall = diverged
   return {"qpos": qpos, "obj_pose": obj_out, "fell": fall is not None,
-          "fall_frame": fall}
+          "fall_frame": fall, "tracking_lost_frame": lost}
 
 
 def replay_take(uhc, inputs) -> dict[str, Any]:
