@@ -31,8 +31,9 @@ The host loop (`train_sl`) logs (tqdm, TensorBoard, metrics.jsonl) through
 one `progress_fn(step, metrics)`, checkpoints with orbax every
 `checkpoint_every` steps (`egokin.train.checkpoint`, OUT/ckpt_<step>/ with
 the config; OUT/config.json), stops cleanly on SIGINT / SIGTERM with a
-checkpoint, and resumes exactly: step s uses the key fold_in(seed, s), so
-a resumed run takes the same steps as one never stopped.
+checkpoint, and resumes exactly: step s uses the key
+fold_in(PRNGKey(seed + 1), s), so a resumed run takes the same steps as one
+never stopped.
 """
 
 from __future__ import annotations
@@ -378,9 +379,9 @@ def update_config(cfg: KinSLConfig) -> KinSLConfig:
 def make_update(cfg: KinSLConfig) -> Callable:
   """Jitted `update(state, data, teacher_p, length) -> (state, metrics)`:
   one Adam step on a fresh batch of `length`-frame windows (static), drawn
-  with the key fold_in(seed, iteration), scheduled-sampling probability
-  `teacher_p` (traced). Runs whose configs differ only in schedule / run
-  fields share one compilation."""
+  with the key fold_in(PRNGKey(seed + 1), iteration), scheduled-sampling
+  probability `teacher_p` (traced). Runs whose configs differ only in
+  schedule / run fields share one compilation."""
   return _make_update(update_config(cfg))
 
 
@@ -463,7 +464,7 @@ def fit_input_stats(policy: kin.KinematicPolicy, data: kd.KinData
                     ) -> tuple[np.ndarray, ...]:
   """(step mean, step std, init mean, init std) of the models' inputs on
   ground truth: c_t of every transition, the context of every take (from
-  its first frame). Std at least 1e-2."""
+  its first frame). Std at least `_STD_FLOOR`."""
   takes = kd.whole_takes(jax.tree.map(jnp.asarray, data))
   c, ctx = _model_inputs(policy.cfg)(takes)
   step_mean, step_std = _masked_moments(c, takes.mask[:, 1:])
