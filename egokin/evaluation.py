@@ -151,11 +151,8 @@ def ground_truth(take: Mapping[str, Any], name: str = "take") -> GroundTruth:
   one_hot = np.asarray(take.get("action_one_hot", np.zeros((len(qpos), 4))))
   check_array(name, "action_one_hot", one_hot, ("T", len(C.ACTIONS)), None,
               dims)
-  active = one_hot.max(0) > 0.5
-  action = C.ACTIONS[int(np.argmax(one_hot.sum(0)))] if active.any() else None
-  cls = int(take.get("obj_class", -2))
-  obj = (_OBJECT_OF_CLASS.get(cls) if cls != -2
-         else _OBJECT_OF_ACTION.get(action))
+  action = _action_of(one_hot)
+  obj = _OBJECT_OF_CLASS.get(take_object_class(take))
   pose = None
   if obj is not None:
     key = "obj_pose_gt" if "obj_pose_gt" in take else "obj_pose"
@@ -167,6 +164,25 @@ def ground_truth(take: Mapping[str, Any], name: str = "take") -> GroundTruth:
       raise ValueError(f"{name}: key {key!r}: expected (T, 7K) object poses "
                        f"with unit quaternions for object {obj!r}")
   return GroundTruth(qpos, head, action, obj, pose)
+
+
+def _action_of(one_hot: np.ndarray) -> str | None:
+  one_hot = np.asarray(one_hot)
+  if one_hot.size == 0 or not np.any(one_hot.max(0) > 0.5):
+    return None
+  return C.ACTIONS[int(np.argmax(one_hot.sum(0)))]
+
+
+def take_object_class(take: Mapping[str, Any]) -> int:
+  """A take's object class: its `obj_class`, else the object of its action
+  (the authors' files have no `obj_class`; FACTS: the category is known),
+  else -1 (none). Every method and the evaluation read it from here, so a
+  method simulates the object it is judged against."""
+  if "obj_class" in take:
+    return int(np.asarray(take["obj_class"]).reshape(-1)[0])
+  one_hot = take.get("action_one_hot")
+  name = None if one_hot is None else _OBJECT_OF_ACTION.get(_action_of(one_hot))
+  return objs.OBJECTS[name].class_id if name is not None else -1
 
 
 def take_scene(obj: str | None, obj_pose: np.ndarray | None

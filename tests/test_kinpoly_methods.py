@@ -30,6 +30,17 @@ def test_take_inputs_uses_observations_only():
                                                        obj_class=-1)))
   np.testing.assert_array_equal(x["obj_pose"], 0.0)
   assert "features" not in x
+  # The authors' takes have no obj_class: the action's object (push: the
+  # box, class 1), the one the evaluation judges against.
+  authors = {k: v for k, v in _take().items() if k != "obj_class"}
+  authors["action_one_hot"] = np.tile([0.0, 1.0, 0.0, 0.0], (6, 1))
+  x = km.take_inputs(methods.TakeInputs("push-1", authors))
+  np.testing.assert_array_equal(x["obj_class"], 1)
+  from egokin import evaluation
+  assert evaluation.take_object_class(authors) == 1
+  assert evaluation.take_object_class(
+      dict(authors, action_one_hot=np.zeros((6, 4)))) == -1
+  assert evaluation.take_object_class(dict(authors, obj_class=-1)) == -1
 
 
 def test_kinematic_rollout_equals_the_policy_loop():

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from egokin import evaluation
+
 # The shipped runs (absolute: the report finds them from any directory).
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), "assets")
@@ -37,7 +39,7 @@ def _observations(inputs) -> dict[str, Any]:
   cam = take["cam_pose"] if "cam_pose" in take else take["head_pose"]
   return {"features": np.asarray(features, np.float32),
           "cam_pose": np.asarray(cam, np.float32),
-          "obj_class": int(take.get("obj_class", -1)),
+          "obj_class": evaluation.take_object_class(take),
           "obj_pose": (None if take.get("obj_pose") is None
                        else np.asarray(take["obj_pose"])[:, :7])}
 

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from egokin import evaluation
 from egokin.model import smpl_constants as C
 
 # Modules with a `register_methods(register)` function, imported when present.
@@ -217,7 +218,7 @@ def _ground_truth(checkpoint: str | None) -> Method:
   def predict(inputs: TakeInputs) -> dict[str, Any]:
     take = inputs.take
     obj = take.get("obj_pose_gt")
-    has_obj = obj is not None and int(take.get("obj_class", -1)) >= 0
+    has_obj = obj is not None and evaluation.take_object_class(take) >= 0
     return {"qpos": np.asarray(take["qpos"]),
             "obj_pose": np.asarray(obj)[:, :7] if has_obj else None,
             "fell": None, "resets": 0}

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from egokin import evaluation
+
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), "assets")
 DEFAULTS = {"kinpoly-sl": os.path.join(ASSETS, "kinpoly", "sl"),
@@ -52,7 +54,8 @@ def take_inputs(inputs) -> dict[str, np.ndarray]:
   obj = np.zeros((n, 7), np.float32) if obj is None else \
       np.asarray(obj, np.float32)[:, :7]
   out = {"cam_pose": cam, "obj_pose": obj,
-         "obj_class": np.full((n,), int(take.get("obj_class", -1)), np.int32),
+         "obj_class": np.full((n,), evaluation.take_object_class(take),
+                              np.int32),
          "action": np.asarray(take.get("action_one_hot", np.zeros((n, 4))),
                               np.float32)}
   if features is not None:
