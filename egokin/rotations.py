@@ -420,3 +420,40 @@ def local_angular_velocity(q0, q1, dt):
   """
   delta = quat_to_axis_angle(quat_mul(quat_conj(q0), q1))
   return delta / jnp.asarray(dt)[..., None]
+
+
+# ----------------------------------------------------------------------------
+# Host (numpy) use.
+
+
+def on_host(fn):
+  """A numpy version of a rotation function of (..., k) arrays, jitted.
+
+  Called eagerly on numpy arrays, each jnp function dispatches and, for
+  every new array shape, compiles its ops one by one: a take's conversion
+  cost seconds per take. The wrapper flattens the leading dimensions of its
+  arguments (broadcast to one shape), pads the rows to a power of two (at
+  least 256, repeating the last row) and calls one jitted `fn`, so takes of
+  any length share a few compilations; float32 in, float64 numpy out.
+  """
+  import functools  # pylint: disable=import-outside-toplevel
+  import jax  # pylint: disable=import-outside-toplevel
+  import numpy as np  # pylint: disable=import-outside-toplevel
+  jitted = jax.jit(fn)
+
+  @functools.wraps(fn)
+  def call(*arrays):
+    arrays = [np.asarray(a, np.float32) for a in arrays]
+    lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays))
+    n = int(np.prod(lead, dtype=np.int64))
+    rows = max(256, 1 << max(n - 1, 0).bit_length())
+    flat = []
+    for a in arrays:
+      a = np.broadcast_to(a, lead + a.shape[-1:]).reshape(n, a.shape[-1])
+      pad = np.repeat(a[-1:] if n else np.zeros((1, a.shape[-1]), np.float32),
+                      rows - n, 0)
+      flat.append(np.concatenate([a, pad], 0))
+    out = np.asarray(jitted(*flat), np.float64)[:n]
+    return out.reshape(lead + out.shape[1:])
+
+  return call

@@ -446,3 +446,28 @@ def test_gradients_finite_at_zero():
     np.testing.assert_allclose(jac, np.eye(3), atol=1e-5)
   for g in grads:
     assert np.all(np.isfinite(g))
+
+
+def test_on_host_matches_scipy_on_any_rows():
+  """The host wrapper gives the rotation's values (scipy as the reference)
+  for any leading shape, broadcast arguments and no rows at all, with a
+  few compilations for many lengths."""
+  from scipy.spatial.transform import Rotation
+  rng = np.random.default_rng(3)
+  mul = rotations.on_host(rotations.quat_mul)
+  for shape in [(1,), (5,), (257,), (3, 7)]:
+    a = rng.normal(size=shape + (4,))
+    b = rng.normal(size=(4,))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b /= np.linalg.norm(b)
+    got = mul(a, b)
+    assert got.shape == shape + (4,) and got.dtype == np.float64
+    ra = Rotation.from_quat(a.reshape(-1, 4)[:, [1, 2, 3, 0]])
+    want = (ra * Rotation.from_quat(b[[1, 2, 3, 0]])).as_quat()[:, [3, 0, 1, 2]]
+    got = got.reshape(-1, 4)
+    want *= np.sign(np.sum(want * got, -1, keepdims=True))
+    np.testing.assert_allclose(got, want, atol=1e-5)
+  assert mul(np.zeros((0, 4)), np.zeros((0, 4))).shape == (0, 4)
+  to_euler = rotations.on_host(rotations.quat_to_euler_zyx)
+  q = Rotation.from_euler("ZYX", [[0.3, -0.2, 0.1]]).as_quat()[:, [3, 0, 1, 2]]
+  np.testing.assert_allclose(to_euler(q), [[0.3, -0.2, 0.1]], atol=1e-5)

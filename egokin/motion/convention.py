@@ -32,7 +32,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from egokin import rotations as rot
@@ -55,8 +54,11 @@ def check_convention(convention: str) -> str:
   return convention
 
 
-def _f32(x) -> jnp.ndarray:
-  return jnp.asarray(np.asarray(x, np.float64), jnp.float32)
+# The rotation functions on numpy rows, jitted once per padded size
+# (`rotations.on_host`): eager jnp calls recompiled for every take length.
+_quat_mul = rot.on_host(rot.quat_mul)
+_euler_to_quat = rot.on_host(rot.euler_zyx_to_quat)
+_quat_to_euler = rot.on_host(rot.quat_to_euler_zyx)
 
 
 def _valid(q: np.ndarray) -> np.ndarray:
@@ -66,16 +68,12 @@ def _valid(q: np.ndarray) -> np.ndarray:
 
 def _quat_right(q: np.ndarray, r: np.ndarray) -> np.ndarray:
   """q * r for (..., 4) q; zero quaternions stay zero."""
-  out = np.asarray(rot.quat_mul(_f32(q), _f32(np.broadcast_to(r, q.shape))),
-                   np.float64)
-  return out * _valid(q)[..., None]
+  return _quat_mul(q, np.broadcast_to(r, q.shape)) * _valid(q)[..., None]
 
 
 def _quat_left(r: np.ndarray, q: np.ndarray) -> np.ndarray:
   """r * q for (..., 4) q; zero quaternions stay zero."""
-  out = np.asarray(rot.quat_mul(_f32(np.broadcast_to(r, q.shape)), _f32(q)),
-                   np.float64)
-  return out * _valid(q)[..., None]
+  return _quat_mul(np.broadcast_to(r, q.shape), q) * _valid(q)[..., None]
 
 
 def _world_quats(q: np.ndarray, to_egokin: bool) -> np.ndarray:
@@ -102,9 +100,7 @@ def _local_quats(q: np.ndarray, to_egokin: bool) -> np.ndarray:
 
 def _hinges(angles: np.ndarray, to_egokin: bool) -> np.ndarray:
   """(..., 23, 3) z-y-x hinge angles of L_A -> those of R L_A R^T."""
-  local = np.asarray(rot.euler_zyx_to_quat(_f32(angles)), np.float64)
-  out = rot.quat_to_euler_zyx(_f32(_local_quats(local, to_egokin)))
-  return np.asarray(out, np.float64)
+  return _quat_to_euler(_local_quats(_euler_to_quat(angles), to_egokin))
 
 
 def euler_rate_jacobian(angles: np.ndarray) -> np.ndarray:

@@ -87,6 +87,17 @@ def _np(x) -> np.ndarray:
   return np.asarray(x, np.float64)
 
 
+def _angular_rows(q0, q1):
+  """Rotation vector of q1 q0^-1 in q0's frame (rows)."""
+  rel = rot.quat_mul(q1, rot.quat_conj(q0))
+  return rot.quat_rotate_inv(q0, rot.quat_to_axis_angle(rel))
+
+
+# Jitted once per padded size (`rotations.on_host`), not op by op per take.
+_rotate_inv = rot.on_host(rot.quat_rotate_inv)
+_angular = rot.on_host(_angular_rows)
+
+
 def _f32(x) -> np.ndarray:
   """Inputs of `egokin.rotations` (jnp, float32 unless x64 is enabled)."""
   return np.asarray(x, np.float32)
@@ -186,10 +197,8 @@ def head_velocities(head_pose: np.ndarray, fps: float = FPS,
     hq = q[:-1] * np.array([1.0, 0.0, 0.0, 1.0])
     hn = np.linalg.norm(hq, axis=-1, keepdims=True)
     hq = np.where(hn > 1e-9, hq / np.maximum(hn, 1e-9), [1.0, 0, 0, 0])
-    v = _np(rot.quat_rotate_inv(_f32(hq), _f32(v)))
-  q32 = _f32(q)
-  rel = rot.quat_mul(q32[1:], rot.quat_conj(q32[:-1]))
-  w = _np(rot.quat_rotate_inv(q32[:-1], rot.quat_to_axis_angle(rel))) * fps
+    v = _rotate_inv(hq, v)
+  w = _angular(q[:-1], q[1:]) * fps
   out = np.concatenate([v, w], -1)
   out *= (valid[1:] & valid[:-1])[:, None]
   return np.concatenate([out, out[-1:]], 0)
