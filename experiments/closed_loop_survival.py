@@ -10,9 +10,10 @@ runs `egokin.estimate.estimate_take` (the policy's mean action closed loop
 with the frozen UHC on C MuJoCo, the estimation every report method that
 simulates uses) and prints the first fall frame (`estimate.first_fall` of
 the head height) against the take's length, and the MPJPE (mm, pelvis
-relative) of the frames before it. --gt-start starts from the take's
-ground-truth first pose instead of pi_init's, which separates pi_init's
-error from the loop's. The S_inter of `egokin report` only says whether a
+relative) of the frames before it. By default the loop starts from pi_init's
+pose and velocity; --gt-start starts from the take's ground-truth first
+pose and velocity instead (the state Alg. 2's training episodes start
+from), which separates pi_init's error from the loop's. The S_inter of `egokin report` only says whether a
 take fell; this says when.
 """
 import argparse
@@ -57,8 +58,10 @@ def main(argv=None) -> int:
       take = ds.takes[n]
       x = take_inputs(types.SimpleNamespace(take=take, features=None))
       gt = np.asarray(take["qpos"], np.float64)
-      q0 = gt[0] if args.gt_start else None
-      out = estimate.estimate_take(models, x, qpos0=q0)
+      q0 = v0 = None
+      if args.gt_start:
+        q0, v0 = gt[0], np.asarray(take["qvel"], np.float64)[0]
+      out = estimate.estimate_take(models, x, qpos0=q0, qvel0=v0)
       length = gt.shape[0]
       fall = out["fall_frame"]
       up = length if fall is None else int(fall)
