@@ -409,3 +409,31 @@ def test_shipped_camera_encoder():
     extract.encode_flow(enc, flow)
   phi, vel = extract.encode_flow(enc, flow, np.zeros((4, 6), np.float32))
   assert phi.shape == (4, 512) and np.all(np.isfinite(vel))
+
+
+def test_shipped_lookahead_encoder():
+  """assets/features_camera_ahead: the offline encoder (8 track intervals
+  up to the current one, 8 after it) FEATURES.md measures; its recorded
+  held-out error beats the ground-truth constant-velocity baseline on all
+  three scores, and its features of frame t read the track up to t + 8."""
+  path = os.path.join(os.path.dirname(extract.DEFAULT_CHECKPOINT),
+                      "features_camera_ahead")
+  enc = extract.load_encoder(path)
+  assert (enc.config.camera_window, enc.config.camera_lookahead) == (8, 8)
+  import json
+  with open(os.path.join(path, "eval.json")) as f:
+    ev = json.load(f)
+  cv = ev["constant_velocity"]
+  assert ev["step"] == 4000 and ev["frames"] == 9128
+  assert ev["cnn"]["standardized"] < 0.7 * cv["standardized"]
+  assert ev["cnn"]["angular"] < 0.5 * cv["angular"]
+  assert ev["cnn"]["linear"] < cv["linear"]
+  fc = enc.config.flow_config()
+  n = 24
+  flow = np.zeros((n, fc.height, fc.width, 2), np.float32)
+  cam = np.zeros((n, 6), np.float32)
+  phi, _ = extract.encode_flow(enc, flow, cam)
+  cam[20] = 0.5
+  bumped, _ = extract.encode_flow(enc, flow, cam)
+  changed = np.flatnonzero(np.max(np.abs(bumped - phi), axis=1) > 1e-6)
+  np.testing.assert_array_equal(changed, np.arange(12, 24))
