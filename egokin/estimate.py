@@ -74,6 +74,15 @@ def first_fall(head_height: np.ndarray,
   return int(low[0]) if low.size else None
 
 
+def fall_frame(head_height: np.ndarray,
+               diverged: int | None = None) -> int | None:
+  """A simulated take's fall, the one rule of every simulated report row:
+  the earlier of `first_fall(head_height)` and the frame the simulation
+  diverged (`diverged`, None if it did not), or None."""
+  frames = [f for f in (first_fall(head_height), diverged) if f is not None]
+  return min(frames) if frames else None
+
+
 @dataclasses.dataclass(frozen=True)
 class Models:
   """What estimation needs: kinematic policy, its params, the UHC."""
@@ -322,9 +331,7 @@ def estimate_take(models: Models, inputs: Mapping[str, np.ndarray],
     timings["policy"] = timings.get("policy", 0.0) + t_policy
     timings["physics"] = timings.get("physics", 0.0) + t_physics
   head_z = head_heights(qpos)
-  fall = first_fall(head_z)
-  if diverged is not None and (fall is None or diverged < fall):
-    fall = diverged
+  fall = fall_frame(head_z, diverged)
   return {"qpos": qpos, "target": target, "qvel0": qvel0, "obj_pose": obj,
           "object": name or "", "ctrl": ctrl, "wrench": wrench,
           "head_height": head_z,
@@ -356,7 +363,7 @@ def replay(scene, inputs: Mapping[str, np.ndarray], qpos0: np.ndarray,
   own when given its result's controls (C MuJoCo is deterministic); the bare
   physics `egokin bench estimate` times against the pipeline."""
   d = _start(scene, main_object(inputs), np.asarray(qpos0, np.float64), inputs,
-             None if qvel0 is None else np.asarray(qvel0, np.float64))
+             qvel0)
   root = int(scene.ids.pelvis)
   qpos = np.zeros((len(ctrl) + 1, C.NQ))
   qpos[0] = d.qpos[:C.NQ]

@@ -92,6 +92,13 @@ def test_fall_is_the_first_frame_with_the_head_below_half_a_metre(
   assert estimate.first_fall(np.array([0.2]), threshold=0.1) is None
   # A diverged (NaN) frame is a fall: the batched MJX estimator leaves NaN.
   assert estimate.first_fall(np.array([1.6, 1.5, np.nan, np.nan])) == 2
+  # The report's fall: the earlier of a low head and a divergence.
+  heights = np.array([1.6, 1.2, 0.4, 0.3])
+  assert estimate.fall_frame(heights) == 2
+  assert estimate.fall_frame(heights, diverged=1) == 1
+  assert estimate.fall_frame(heights, diverged=3) == 2
+  assert estimate.fall_frame(np.array([1.6, 1.5]), diverged=1) == 1
+  assert estimate.fall_frame(np.array([1.6, 1.5])) is None
   # A standing pose and the same pose lying on its back, 0.15 m up: the head
   # heights are MuJoCo's, and only the second pose has fallen.
   stand = np.zeros(76)

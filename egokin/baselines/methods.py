@@ -90,9 +90,9 @@ def _egopose(checkpoint: str | None):
     if obs["obj_class"] < 0:
       obs.pop("obj_pose")
     out = egopose.predict_egopose(model, obs)
-    # The report's one fall rule (`estimate.first_fall`, as for the other
+    # The report's one fall rule (`estimate.fall_frame`, as for the other
     # simulated rows); a fail-safe reset counts as a failure on its own.
-    fell = estimate.first_fall(estimate.head_heights(out["qpos"])) is not None
+    fell = estimate.fall_frame(estimate.head_heights(out["qpos"])) is not None
     return {"qpos": out["qpos"], "obj_pose": out["obj_pose"],
             "fell": fell, "resets": out["resets"]}
 

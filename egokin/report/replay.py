@@ -93,9 +93,7 @@ def simulate(uhc, target_qpos: np.ndarray, obj: str | None = None,
   qpos[last + 1:] = qpos[last]  # after a divergence: the last sound pose
   if obj_out is not None:
     obj_out[last + 1:] = obj_out[last]
-  fall = estimate.first_fall(estimate.head_heights(qpos))
-  if diverged is not None and (fall is None or diverged < fall):
-    fall = diverged
+  fall = estimate.fall_frame(estimate.head_heights(qpos), diverged)
   return {"qpos": qpos, "obj_pose": obj_out, "fell": fall is not None,
           "fall_frame": fall, "tracking_lost_frame": lost}
 
