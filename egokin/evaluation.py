@@ -300,8 +300,8 @@ def _interaction(gt: GroundTruth, sig: FrameSignals, pred_qpos, box_pose,
     if box_pose is None:  # a fall or reset still fails the take
       return (False if failed else None), {
           "note": "no predicted box trajectory"}
-    info = {"box_displacement": float(np.max(np.linalg.norm(
-        box_pose[:, :3] - box_pose[:1, :3], axis=-1)))}
+    info = {"box_displacement": float(metrics.push_displacement(
+        box_pose[:, :3]))}
     ok = metrics.push_success(box_pose[:, :3], failed)
   elif gt.action == "avoid":
     head = sig.body_pos[:, C.HEAD_ID]

@@ -443,6 +443,14 @@ def sit_success(chair_touch_pelvis_hips_torso: jax.Array, fell) -> jax.Array:
 
 
 @jax.jit
+def push_displacement(box_pos: jax.Array) -> jax.Array:
+  """() the box's largest 3-D distance from its first position (m), over
+  frames of `box_pos` (T, 3): what `push_success` thresholds."""
+  box_pos = _check_shape("box_pos", box_pos, ("T", 3))
+  return jnp.max(jnp.linalg.norm(box_pos - box_pos[:1], axis=-1))
+
+
+@jax.jit
 def push_success(box_pos: jax.Array, fell) -> jax.Array:
   """Push succeeds if the box moved more than 0.1 m from where it started.
 
@@ -456,8 +464,7 @@ def push_success(box_pos: jax.Array, fell) -> jax.Array:
   Returns:
     () bool.
   """
-  box_pos = _check_shape("box_pos", box_pos, ("T", 3))
-  moved = jnp.max(jnp.linalg.norm(box_pos - box_pos[:1], axis=-1))
+  moved = push_displacement(box_pos)
   return (moved > PUSH_MIN_DISPLACEMENT) & ~_check_fell(fell)
 
 
