@@ -1,4 +1,5 @@
-"""Rotation utilities in pure jax.numpy.
+"""Rotation utilities in pure jax.numpy (and `on_host`, their jitted numpy
+wrapper for host-side data code).
 
 Conventions used throughout:
   * Quaternions are ``(..., 4)`` arrays in MuJoCo's scalar-first ``wxyz`` order,
@@ -17,7 +18,11 @@ Conventions used throughout:
     world ``+z`` measured from ``FORWARD``.
 """
 
+import functools
+
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 # World-frame facing direction of the humanoid at identity orientation.
 FORWARD = (0.0, -1.0, 0.0)
@@ -436,9 +441,6 @@ def on_host(fn):
   least 256, repeating the last row) and calls one jitted `fn`, so takes of
   any length share a few compilations; float32 in, float64 numpy out.
   """
-  import functools  # pylint: disable=import-outside-toplevel
-  import jax  # pylint: disable=import-outside-toplevel
-  import numpy as np  # pylint: disable=import-outside-toplevel
   jitted = jax.jit(fn)
 
   @functools.wraps(fn)

@@ -140,7 +140,7 @@ class FeatureConfig:
   @property
   def camera_intervals(self) -> int:
     """Track intervals per example: camera_window + camera_lookahead."""
-    return self.camera_window + self.camera_lookahead if self.camera_window else 0
+    return self.camera_window + self.camera_lookahead
 
   def to_dict(self) -> dict[str, Any]:
     d = dataclasses.asdict(self)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import os
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -87,15 +88,10 @@ def _np(x) -> np.ndarray:
   return np.asarray(x, np.float64)
 
 
-def _angular_rows(q0, q1):
-  """Rotation vector of q1 q0^-1 in q0's frame (rows)."""
-  rel = rot.quat_mul(q1, rot.quat_conj(q0))
-  return rot.quat_rotate_inv(q0, rot.quat_to_axis_angle(rel))
-
-
 # Jitted once per padded size (`rotations.on_host`), not op by op per take.
 _rotate_inv = rot.on_host(rot.quat_rotate_inv)
-_angular = rot.on_host(_angular_rows)
+# Rotation vector of q0^-1 q1: the head-frame rotation over one interval.
+_angular = rot.on_host(functools.partial(rot.local_angular_velocity, dt=1.0))
 
 
 def _f32(x) -> np.ndarray:
