@@ -117,3 +117,38 @@ def test_fall_is_the_first_frame_with_the_head_below_half_a_metre(
     assert abs(h - d.xpos[head, 2]) < 1e-5
   assert heights[0] > 1.2 and heights[1] < 0.4
   assert estimate.first_fall(heights) == 1
+
+
+def test_every_tracked_method_uses_the_reports_uhc(tmp_path):
+  """`egokin report --uhc DIR`: sl+uhc, the closed loops and uhc-replay all
+  run the given controller (recorded as their checkpoint); kinpoly-sl and
+  the baselines do not track, and a missing UHC skips with its path."""
+  import os
+  import shutil
+  from egokin.policies import uhc as uhc_lib
+  from egokin.report import runner
+  methods.load_plugins()
+  mine = str(tmp_path / "my_uhc")
+  shutil.copytree(uhc_lib.DEFAULT_DIR, mine)
+  tracked = ("uhc-replay", "sl+uhc", "kinpoly-dyna", "dyna-sl-only",
+             "dyna-no-camera", "dyna-full")
+  assert {n for n in methods.registered_methods()
+          if methods.tracks_with_uhc(n)} == set(tracked)
+  ready, status = runner.resolve_methods(
+      ("uhc-replay", "sl+uhc", "kinpoly-dyna", "kinpoly-sl"), {}, uhc=mine)
+  assert [m.name for m in ready] == ["uhc-replay", "sl+uhc", "kinpoly-dyna",
+                                     "kinpoly-sl"]
+  got = {m.name: [os.path.abspath(c) for c in m.checkpoints] for m in ready}
+  assert got["uhc-replay"] == [os.path.abspath(mine)]
+  assert got["sl+uhc"][-1] == os.path.abspath(mine)
+  assert got["kinpoly-dyna"][-1] == os.path.abspath(mine)
+  assert all(os.path.abspath(mine) not in c for c in got["kinpoly-sl"])
+  # uhc-replay's own checkpoint still wins over the report's UHC.
+  m = methods.make_method("uhc-replay", uhc_lib.DEFAULT_DIR, uhc=mine)
+  assert m.checkpoints == (uhc_lib.DEFAULT_DIR,)
+  for name in tracked[1:]:
+    with pytest.raises(methods.MethodUnavailable, match="no UHC at .*nope"):
+      methods.make_method(name, None, uhc=str(tmp_path / "nope"))
+  ready, status = runner.resolve_methods(("sl+uhc",), {},
+                                         uhc=str(tmp_path / "nope"))
+  assert not ready and "no UHC at" in status["sl+uhc"]["reason"]

@@ -2,6 +2,7 @@
 
     egokin report --out DIR [--data DIR ...] [--methods a,b] [--limit N]
                   [--splits test[,train]] [--checkpoint NAME=PATH ...]
+                  [--uhc DIR]
                   [--runs RUN ...] [--videos N] [--video-size PX]
                   [--video-frames N] [--video-backend auto|mujoco|skeleton]
 
@@ -13,8 +14,10 @@ assets/demo), and writes DIR/report.md,
 DIR/report.html, DIR/results.json (every number, per take, with the
 checkpoint it came from), DIR/plots/ and DIR/videos/ (side-by-side mp4:
 input | estimate | ground truth). A method whose checkpoint is missing is
-skipped, and the report says why. `--runs` adds training curves of run
-directories (their metrics.jsonl).
+skipped, and the report says why. `--uhc` is the controller of every method
+that tracks with the UHC (uhc-replay, sl+uhc, the closed loops; default
+assets/uhc). `--runs` adds training curves of run directories (their
+metrics.jsonl).
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
       methods=_names(args.methods), splits=_names(args.splits) or ("test",),
       limit=args.limit, videos=args.videos, video_size=args.video_size,
       video_frames=args.video_frames or None,
-      video_backend=args.video_backend)
+      video_backend=args.video_backend, uhc=args.uhc)
   if args.data:
     sources = [runner.load_source(d) for d in args.data]
   else:
@@ -82,6 +85,9 @@ def register(subparsers) -> None:
                  help="at most N takes per split")
   p.add_argument("--checkpoint", action="append", default=[],
                  metavar="NAME=PATH", help="a method's checkpoint")
+  p.add_argument("--uhc", default=None, metavar="DIR",
+                 help="the UHC of every method that tracks with one "
+                 "(default: assets/uhc)")
   p.add_argument("--runs", action="append", default=[], metavar="RUN",
                  help="plot this run directory's metrics.jsonl")
   p.add_argument("--videos", type=int, default=1,

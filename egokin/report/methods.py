@@ -39,8 +39,8 @@ Built in:
                 data: a check of the evaluation).
   uhc-replay    the ground-truth motion as the target of the shipped UHC,
                 simulated on C MuJoCo (`egokin.policies.uhc`; default
-                checkpoint assets/uhc, a `save_uhc` folder or a `egokin
-                train uhc` run directory).
+                checkpoint the report's `uhc`, else assets/uhc: a
+                `save_uhc` folder or a `egokin train uhc` run directory).
 """
 
 from __future__ import annotations
@@ -121,13 +121,19 @@ class Method:
                        f"{TABLES}, got {self.table!r}")
 
 
-MethodFactory = Callable[[str | None], Method]
+MethodFactory = Callable[..., Method]
 _REGISTRY: dict[str, MethodFactory] = {}
+_USES_UHC: set[str] = set()
 
 
 def register_method(name: str, factory: MethodFactory, *,
-                    replace: bool = False) -> None:
+                    replace: bool = False, uses_uhc: bool = False) -> None:
   """Registers `factory(checkpoint: str | None) -> Method` under `name`.
+
+  uses_uhc: the method tracks its motion with the UHC, and its factory is
+  called as `factory(checkpoint, uhc=DIR_or_None)` (None: the shipped
+  assets/uhc), so that one report runs every simulated row with the same
+  controller (`egokin report --uhc DIR`).
 
   Raises:
     ValueError: `name` is taken (unless `replace`).
@@ -135,6 +141,10 @@ def register_method(name: str, factory: MethodFactory, *,
   if name in _REGISTRY and not replace:
     raise ValueError(f"method {name!r} is registered already")
   _REGISTRY[name] = factory
+  if uses_uhc:
+    _USES_UHC.add(name)
+  else:
+    _USES_UHC.discard(name)
 
 
 @functools.lru_cache(maxsize=1)
@@ -160,8 +170,17 @@ def registered_methods() -> tuple[str, ...]:
   return tuple(_REGISTRY)
 
 
-def make_method(name: str, checkpoint: str | None = None) -> Method:
-  """The method `name`, built by its factory.
+def tracks_with_uhc(name: str) -> bool:
+  """Whether the registered method `name` tracks with the UHC."""
+  load_plugins()
+  return name in _USES_UHC
+
+
+def make_method(name: str, checkpoint: str | None = None,
+                uhc: str | None = None) -> Method:
+  """The method `name`, built by its factory; `uhc` (a UHC folder or run)
+  replaces the shipped controller of the methods that track with one (and
+  is ignored by the others).
 
   Raises:
     KeyError: unknown name (the message lists the known ones).
@@ -171,7 +190,8 @@ def make_method(name: str, checkpoint: str | None = None) -> Method:
   if name not in _REGISTRY:
     raise KeyError(f"unknown method {name!r}; registered: "
                    f"{', '.join(_REGISTRY)}")
-  method = _REGISTRY[name](checkpoint)
+  method = (_REGISTRY[name](checkpoint, uhc=uhc) if name in _USES_UHC
+            else _REGISTRY[name](checkpoint))
   if method.name != name:
     method = dataclasses.replace(method, name=name)
   return method
@@ -227,16 +247,17 @@ def _ground_truth(checkpoint: str | None) -> Method:
                 description="the ground-truth motion (checks the evaluation)")
 
 
-def _uhc_replay(checkpoint: str | None) -> Method:
+def _uhc_replay(checkpoint: str | None, uhc: str | None = None) -> Method:
   from egokin.policies import uhc as uhc_lib
   from egokin.report import replay
-  path = uhc_lib.DEFAULT_DIR if checkpoint is None else checkpoint
+  path = checkpoint or uhc or uhc_lib.DEFAULT_DIR
   try:
     controller = uhc_lib.load_uhc(path)
   except FileNotFoundError:
     raise MethodUnavailable(
         f"no UHC at {path} (a folder with uhc.json and uhc.npz, or a `egokin "
-        "train uhc` run directory); pass --checkpoint uhc-replay=DIR") \
+        "train uhc` run directory); pass --uhc DIR or --checkpoint "
+        "uhc-replay=DIR") \
         from None
   except (ValueError, KeyError) as e:  # e.g. an older checkpoint layout
     raise MethodUnavailable(f"cannot load the UHC at {path}: "
@@ -248,4 +269,4 @@ def _uhc_replay(checkpoint: str | None) -> Method:
 
 
 register_method("ground-truth", _ground_truth)
-register_method("uhc-replay", _uhc_replay)
+register_method("uhc-replay", _uhc_replay, uses_uhc=True)

@@ -60,6 +60,10 @@ class ReportConfig:
     video_size: panel size, pixels.
     video_frames: at most this many frames per video (None: the whole take).
     video_backend: "auto" | "mujoco" | "skeleton" (`report.videos`).
+    uhc: the UHC (a `save_uhc` folder or a `egokin train uhc` run) that
+      every method tracking with one uses (uhc-replay, sl+uhc, the closed
+      loops); None: the shipped assets/uhc. A method's own `--checkpoint`
+      still wins for uhc-replay.
   """
 
   methods: tuple[str, ...] | None = None
@@ -69,6 +73,7 @@ class ReportConfig:
   video_size: int = 128
   video_frames: int | None = 300
   video_backend: str = "auto"
+  uhc: str | None = None
 
   def __post_init__(self):
     for s in self.splits:
@@ -117,9 +122,10 @@ def load_source(spec: str, label: str | None = None) -> Source:
 
 
 def resolve_methods(names: Sequence[str] | None,
-                    checkpoints: Mapping[str, str]
+                    checkpoints: Mapping[str, str], uhc: str | None = None
                     ) -> tuple[list[methods_lib.Method], dict[str, dict]]:
-  """The methods that can run, and a status record of every requested one.
+  """The methods that can run, and a status record of every requested one
+  (`uhc`: the controller of the methods that track with one).
 
   Raises:
     KeyError: an unknown method name (also in `checkpoints`).
@@ -132,7 +138,7 @@ def resolve_methods(names: Sequence[str] | None,
   ready, status = [], {}
   for n in names:
     try:
-      m = methods_lib.make_method(n, checkpoints.get(n))
+      m = methods_lib.make_method(n, checkpoints.get(n), uhc=uhc)
     except Exception as e:  # noqa: BLE001 - a broken method must not stop it
       why = (str(e) if isinstance(e, methods_lib.MethodUnavailable)
              else f"its factory failed: {type(e).__name__}: {e}")
@@ -232,7 +238,7 @@ def run_report(out_dir: str, sources: Sequence[Source],
   """
   checkpoints = dict(checkpoints or {})
   os.makedirs(out_dir, exist_ok=True)
-  ready, status = resolve_methods(config.methods, checkpoints)
+  ready, status = resolve_methods(config.methods, checkpoints, config.uhc)
   results, notes = [], []
   for src in sources:
     for split in config.splits:

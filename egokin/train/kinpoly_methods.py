@@ -18,7 +18,9 @@ Table 2 ("ablation"):
 
 Defaults are the shipped runs under assets/kinpoly/ (sl, dyna, dyna_sl_only,
 dyna_nocam) and assets/uhc; a missing one makes the method "skipped" with
-the reason. Every method reads only the take's observations: features,
+the reason. Every method that tracks with the UHC (all but kinpoly-sl) uses
+the report's one UHC (`egokin report --uhc DIR`), so Table 2's rows differ
+only in the kinematic policy. Every method reads only the take's observations: features,
 `cam_pose` (else `head_pose` for the authors' data), the estimated
 `obj_pose`, `obj_class` and `action_one_hot`.
 """
@@ -70,6 +72,15 @@ def _unavailable(name: str, path: str, e: Exception):
       f"--checkpoint {name}=RUN")
 
 
+def _check_uhc(name: str, uhc: str | None) -> None:
+  """A given UHC that is not there: skipped, naming the UHC (not the run)."""
+  if uhc is not None and not os.path.isdir(uhc):
+    from egokin.report import methods  # pylint: disable=import-outside-toplevel
+    raise methods.MethodUnavailable(
+        f"{name}: no UHC at {uhc} (a folder with uhc.json and uhc.npz, or a "
+        "`egokin train uhc` run directory); pass --uhc DIR")
+
+
 def _kinematic_rollout(policy, params, inputs: dict) -> np.ndarray:
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
@@ -82,35 +93,40 @@ def _kinematic_rollout(policy, params, inputs: dict) -> np.ndarray:
 
 
 def _sl(name: str, with_uhc: bool):
-  def factory(checkpoint: str | None):
+  def factory(checkpoint: str | None, uhc: str | None = None):
     # pylint: disable=import-outside-toplevel
     from egokin.estimate import main_object
     from egokin.report import methods
     from egokin.train import kinpoly_sl
     # pylint: enable=import-outside-toplevel
     path = checkpoint or DEFAULTS[name]
+    if with_uhc:
+      _check_uhc(name, uhc)
     try:
       policy, params, _ = kinpoly_sl.load_kinpoly(path)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
     checkpoints = (path,)
-    uhc = None
+    controller = None
     if with_uhc:
       from egokin.policies import uhc as uhc_lib  # pylint: disable=import-outside-toplevel
+      uhc_path = uhc or uhc_lib.DEFAULT_DIR
       try:
-        uhc = uhc_lib.load_uhc()
+        controller = uhc_lib.load_uhc(uhc_path)
       except (FileNotFoundError, ValueError, KeyError) as e:
-        raise _unavailable("uhc", uhc_lib.DEFAULT_DIR, e) from None
-      checkpoints += (uhc_lib.DEFAULT_DIR,)
+        raise methods.MethodUnavailable(
+            f"{name}: no UHC at {uhc_path} ({type(e).__name__}: {e}); pass "
+            "--uhc DIR") from None
+      checkpoints += (uhc_path,)
 
     def predict(inputs) -> dict[str, Any]:
       x = take_inputs(inputs)
       q = _kinematic_rollout(policy, params, x)
-      if uhc is None:
+      if controller is None:
         return {"qpos": q, "obj_pose": None, "fell": None, "resets": 0}
       from egokin.report import replay  # pylint: disable=import-outside-toplevel
       obj = main_object(x)
-      out = replay.simulate(uhc, q, obj, x["obj_pose"] if obj else None)
+      out = replay.simulate(controller, q, obj, x["obj_pose"] if obj else None)
       return {"qpos": out["qpos"], "obj_pose": out["obj_pose"],
               "fell": out["fell"], "resets": 0}
 
@@ -133,14 +149,15 @@ def _without_camera(models) -> str | None:
 def _dyna(name: str, table: str, description: str, check=None):
   """A closed-loop method; check(models) -> a reason the run does not fit
   the method, or None."""
-  def factory(checkpoint: str | None):
+  def factory(checkpoint: str | None, uhc: str | None = None):
     # pylint: disable=import-outside-toplevel
     from egokin import estimate
     from egokin.report import methods
     # pylint: enable=import-outside-toplevel
     path = checkpoint or DEFAULTS[name]
+    _check_uhc(name, uhc)
     try:
-      models = estimate.load_models(path)
+      models = estimate.load_models(path, uhc)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
     reason = check(models) if check else None
@@ -165,14 +182,16 @@ def _dyna(name: str, table: str, description: str, check=None):
 def register_methods(register) -> None:
   """Called by `egokin.report.methods.load_plugins`."""
   register("kinpoly-sl", _sl("kinpoly-sl", with_uhc=False))
-  register("kinpoly-dyna", _dyna(
+  tracked = lambda name, factory: register(  # noqa: E731
+      name, factory, uses_uhc=True)
+  tracked("kinpoly-dyna", _dyna(
       "kinpoly-dyna", "main", "dynamics-regulated kinematic policy (Alg. 2) "
       "closed loop with the UHC"))
-  register("sl+uhc", _sl("sl+uhc", with_uhc=True))
-  register("dyna-sl-only", _dyna(
+  tracked("sl+uhc", _sl("sl+uhc", with_uhc=True))
+  tracked("dyna-sl-only", _dyna(
       "dyna-sl-only", "ablation", "Alg. 2 with the supervised updates only"))
-  register("dyna-no-camera", _dyna(
+  tracked("dyna-no-camera", _dyna(
       "dyna-no-camera", "ablation", "Alg. 2 without the camera trajectory",
       check=_without_camera))
-  register("dyna-full", _dyna("dyna-full", "ablation",
-                              "Alg. 2, full (as kinpoly-dyna)"))
+  tracked("dyna-full", _dyna("dyna-full", "ablation",
+                             "Alg. 2, full (as kinpoly-dyna)"))
