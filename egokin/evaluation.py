@@ -306,13 +306,13 @@ def _interaction(gt: GroundTruth, sig: FrameSignals, pred_qpos, box_pose,
   elif gt.action == "avoid":
     head = sig.body_pos[:, C.HEAD_ID]
     info = {"touch_frames": int(sig.object_touch.sum()),
-            "final_head_error": float(np.linalg.norm(
-                head[-1] - gt.head_pose[-1, :3]))}
+            "final_head_error": float(metrics.final_head_error(
+                head, gt.head_pose[:, :3]))}
     ok = metrics.avoid_success(sig.object_touch, head, gt.head_pose[:, :3],
                                failed)
   else:  # step
     info = {"touch_frames": int(sig.foot_touch.sum()),
-            "pelvis_rise": float(np.max(pred_qpos[:, 2]) - pred_qpos[0, 2])}
+            "pelvis_rise": float(metrics.pelvis_rise(pred_qpos[:, 2]))}
     ok = metrics.step_success(sig.foot_touch, pred_qpos[:, 2], failed)
   return bool(ok), info
 

@@ -469,6 +469,17 @@ def push_success(box_pos: jax.Array, fell) -> jax.Array:
 
 
 @jax.jit
+def final_head_error(pred_head_pos: jax.Array, gt_head_pos: jax.Array
+                     ) -> jax.Array:
+  """() the 3-D head error at the last frame (m): what `avoid_success`
+  thresholds."""
+  pred = _check_shape("pred_head_pos", pred_head_pos, ("T", 3))
+  gt = _check_shape("gt_head_pos", gt_head_pos, ("T", 3))
+  _check_frames("pred_head_pos", pred, "gt_head_pos", gt, 1)
+  return jnp.linalg.norm(pred[-1] - gt[-1])
+
+
+@jax.jit
 def avoid_success(
     obstacle_touch: jax.Array, pred_head_pos: jax.Array, gt_head_pos: jax.Array, fell
 ) -> jax.Array:
@@ -484,11 +495,16 @@ def avoid_success(
     () bool.
   """
   touch = _check_shape("obstacle_touch", obstacle_touch, ("T",))
-  pred = _check_shape("pred_head_pos", pred_head_pos, ("T", 3))
-  gt = _check_shape("gt_head_pos", gt_head_pos, ("T", 3))
-  _check_frames("pred_head_pos", pred, "gt_head_pos", gt, 1)
-  head_error = jnp.linalg.norm(pred[-1] - gt[-1])
+  head_error = final_head_error(pred_head_pos, gt_head_pos)
   return ~jnp.any(touch.astype(bool)) & (head_error < AVOID_MAX_HEAD_ERROR) & ~_check_fell(fell)
+
+
+@jax.jit
+def pelvis_rise(pelvis_height: jax.Array) -> jax.Array:
+  """() max over frames of pelvis_height (T,) - pelvis_height[0] (m): what
+  `step_success` thresholds."""
+  height = _check_shape("pelvis_height", pelvis_height, ("T",))
+  return jnp.max(height) - height[0]
 
 
 @jax.jit
@@ -507,8 +523,7 @@ def step_success(foot_touch_platform: jax.Array, pelvis_height: jax.Array, fell)
     () bool.
   """
   touch = _check_shape("foot_touch_platform", foot_touch_platform, ("T",))
-  height = _check_shape("pelvis_height", pelvis_height, ("T",))
-  rise = jnp.max(height) - height[0]
+  rise = pelvis_rise(pelvis_height)
   return jnp.any(touch.astype(bool)) & (rise > STEP_MIN_PELVIS_RISE) & ~_check_fell(fell)
 
 

@@ -316,6 +316,8 @@ def test_avoid_success():
   assert not bool(metrics.avoid_success(np.array([False, True, False]), pred, gt, False))
   pred[-1] = [0.4, 0.4, 0.0]  # 0.566 >= 0.5
   assert not bool(metrics.avoid_success(no_touch, pred, gt, False))
+  np.testing.assert_allclose(metrics.final_head_error(pred, gt),
+                             0.4 * np.sqrt(2.0), rtol=1e-6)
 
 
 def test_step_success():
@@ -325,6 +327,10 @@ def test_step_success():
   assert not bool(metrics.step_success(touch, up, True))
   assert not bool(metrics.step_success(np.zeros(3, bool), up, False))
   assert not bool(metrics.step_success(touch, np.array([0.9, 0.95, 0.98]), False))
+  np.testing.assert_allclose(metrics.pelvis_rise(up), 0.15, rtol=1e-6)
+  # The rise is from frame 0, not from the lowest frame.
+  np.testing.assert_allclose(metrics.pelvis_rise(np.array([0.9, 0.7, 0.95])),
+                             0.05, rtol=1e-5)
 
 
 def test_interaction_success_dispatch():
