@@ -185,6 +185,23 @@ def test_backend_setting_reaches_the_env_config():
   assert uhc.make_env_config(uhc.load_run_config(SMOKE).env).backend == "mjx"
 
 
+def test_a_run_whose_clips_need_absent_objects_is_refused():
+  import types
+  lib = types.SimpleNamespace(obj_class=np.array([-1, 0, 3, 0]),
+                              names=("walk-0", "sit-1", "step-2", "sit-3"))
+  uhc.check_objects(lib, ("chair", "platform"))
+  uhc.check_objects(lib, ("platform", "chair", "box"))
+  with pytest.raises(ValueError, match=r"'env.objects' is \['chair'\], but "
+                     r"clips need \['platform'\] \(e.g. 'step-2'\)"):
+    uhc.check_objects(lib, ("chair",))
+  with pytest.raises(ValueError, match=r"need \['chair', 'platform'\] "
+                     r"\(e.g. 'sit-1'\)"):
+    uhc.check_objects(lib, ())
+  cfg = uhc.load_run_config(SMOKE, ['motions.kinds=["walk","sit"]'])
+  with pytest.raises(ValueError, match="clips need \\['chair'\\]"):
+    _smoke_env(cfg)
+
+
 def test_missing_config_file(tmp_path):
   with pytest.raises(FileNotFoundError, match="run config not found"):
     uhc.load_run_config(str(tmp_path / "nope.json"))
@@ -213,7 +230,7 @@ def test_eval_uhc_mujoco_backend(trained_run, tmp_path, monkeypatch):
   # shapes): only the networks and the normaliser are restored.
   other = tmp_path / "other"
   assert main(["synth", "motions", "--n", "3", "--seed", "9", "--kinds",
-               "walk", "--min-seconds", "1", "--max-seconds", "1",
+               "walk,step", "--min-seconds", "1", "--max-seconds", "1",
                "--test-fraction", "1", "--out", str(other)]) == 0
   out2 = tmp_path / "eval_other.json"
   assert main(["eval", "uhc", "--checkpoint", str(trained_run), "--backend",
@@ -221,6 +238,9 @@ def test_eval_uhc_mujoco_backend(trained_run, tmp_path, monkeypatch):
                "--json", str(out2)]) == 0
   r2 = json.loads(out2.read_text())
   assert r2["iteration"] == 1 and r2["summary"]["all"]["clips"] == 3
+  # The run has no objects; its step clips are judged with their platform.
+  assert r["objects"] == [] and r2["objects"] == ["platform"]
+  assert r2["summary"]["step"]["clips"] == 1
   assert len(made) == 2  # two evaluations, not one per clip
 
 

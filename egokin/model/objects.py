@@ -116,6 +116,12 @@ def check_pose(name: str, pose) -> np.ndarray:
   return p
 
 
+def names_of_classes(class_ids) -> tuple[str, ...]:
+  """The objects of class ids (-1: none, skipped), in `OBJECTS` order."""
+  ids = {int(c) for c in np.ravel(class_ids)}
+  return tuple(o.name for o in OBJECTS.values() if o.class_id in ids)
+
+
 def check_name(name: str) -> ObjectInfo:
   if name not in OBJECTS:
     raise ValueError(

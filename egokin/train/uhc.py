@@ -25,9 +25,12 @@ import hashlib
 import json
 import os
 
+import numpy as np
+
 from egokin.envs.grouped import GroupedImitationEnv
 from egokin.envs.imitation import BACKENDS, ImitationConfig, ImitationEnv
 from egokin.io import atomic_write_json
+from egokin.model import objects as objs
 from egokin.motion import library as library_lib
 from egokin.motion import synthesize_library
 from egokin.train.config import PPOConfig
@@ -159,9 +162,29 @@ def make_train_env(cfg: RunConfig, library):
   `ImitationEnv`, or with env.grouped a `GroupedImitationEnv` over
   ppo.num_envs envs."""
   env_cfg = make_env_config(cfg.env)
+  check_objects(library, env_cfg.objects)
   if is_grouped(cfg.env):
     return GroupedImitationEnv(library, env_cfg, num_envs=cfg.ppo.num_envs)
   return ImitationEnv(library, env_cfg)
+
+
+def check_objects(library, objects) -> None:
+  """A run trains every clip with its object: the env drops an object its
+  scene lacks without a word (a step clip on no platform), which is for
+  humanoid-only benches, not for a controller's training.
+
+  Raises:
+    ValueError: naming the missing objects and a clip that needs them.
+  """
+  classes = np.asarray(library.obj_class)
+  missing = [n for n in objs.names_of_classes(classes) if n not in objects]
+  if missing:
+    ids = [objs.OBJECTS[n].class_id for n in missing]
+    clip = library.names[int(np.flatnonzero(np.isin(classes, ids))[0])]
+    raise ValueError(
+        f"run config: key 'env.objects' is {list(objects)}, but clips need "
+        f"{missing} (e.g. {clip!r}); add them, or leave those kinds out of "
+        "'motions'")
 
 
 def run(cfg: RunConfig, out_dir: str, resume=None, init=None,

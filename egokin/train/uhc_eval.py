@@ -5,7 +5,9 @@ or a fall (mean body-position error > the env's `fall_distance`). Reported
 per action class and overall: success rate (the whole clip without a fall),
 MPJPE (mm, pelvis-relative), global MPJPE (mm) and acceleration error
 (mm/frame^2) of the simulated body positions against the clip, on the frames
-played. The same policy runs on MJX (all clips batched) or on C MuJoCo (one
+played. The scene holds the run's objects and every object the evaluated
+clips need (a walk + sit controller meets the platform of a step clip). The
+same policy runs on MJX (all clips batched) or on C MuJoCo (one
 clip at a time on the CPU); both read observations and PD targets from the
 same jitted functions of the env.
 """
@@ -22,6 +24,7 @@ import numpy as np
 
 from egokin import kinematics, metrics, physics
 from egokin.envs.imitation import ImitationEnv
+from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
 from egokin.motion.clip import ACTIONS
 from egokin.policies.networks import make_ppo_networks
@@ -98,9 +101,16 @@ def _eval_env(cfg, library, split: str, where: str):
   idx = lib.indices(split)
   if idx.size == 0:
     raise ValueError(f"{where}: the motion library has no '{split}' clips")
-  env_cfg = dataclasses.replace(uhc_run.make_env_config(cfg.env),
-                                max_episode_steps=lib.max_len + 1)
-  return ImitationEnv(lib.subset(idx), env_cfg), lib
+  clips = lib.subset(idx)
+  env_cfg = uhc_run.make_env_config(cfg.env)
+  # The clips' objects join the run's: a controller trained without the
+  # platform is still judged on a step clip with its platform.
+  need = objs.names_of_classes(clips.obj_class)
+  env_cfg = dataclasses.replace(
+      env_cfg, max_episode_steps=lib.max_len + 1,
+      objects=env_cfg.objects + tuple(n for n in need
+                                      if n not in env_cfg.objects))
+  return ImitationEnv(clips, env_cfg), lib
 
 
 def _load_shipped(path: str, library, split: str) -> Policy:
@@ -255,6 +265,7 @@ def evaluate(policy: Policy, backend: str = "mjx") -> dict:
         "global_mpjpe": float(metrics.global_mpjpe(sim, ref)),
         "accel_error": float(metrics.accel_error(sim, ref))})
   return {"backend": backend, "iteration": policy.iteration,
+          "objects": list(env.scene.objects),
           "summary": summarize(per_clip), "clips": per_clip}
 
 
