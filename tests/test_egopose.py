@@ -377,3 +377,26 @@ def test_train_and_predict_smoke(tmp_path):
                                       "cam_pose": take["cam_pose"]})
   np.testing.assert_allclose(res2["qpos"], res["qpos"], atol=1e-6)
   assert res2["resets"] == res["resets"]
+
+
+def test_a_take_object_the_training_scene_lacks_joins_the_test_scene():
+  """The shipped EgoPose trained with the chair alone; on a step take the
+  platform is placed (where the estimate has it), as for every other
+  simulated method, instead of being dropped."""
+  from egokin.baselines.methods import DEFAULTS
+  model = T.load_egopose(DEFAULTS["egopose"])
+  assert model.scene.objects == ("chair",)
+  assert T._take_scene(model, "chair") is model.scene
+  assert T._take_scene(model, None) is model.scene
+  scene = T._take_scene(model, "platform")
+  assert scene.objects == ("chair", "platform")
+  assert T._take_scene(model, "platform") is scene  # built once
+  pose = np.tile(np.array([1.0, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0], np.float32),
+                 (4, 1))
+  env = T._test_env(model, np.tile(kinematics.rest_qpos(), (4, 1)), 3, pose)
+  import mujoco
+  d = mujoco.MjData(env.scene.model)
+  s0 = env.reset_to(0, 0)
+  d.mocap_pos[:] = np.asarray(s0.data.mocap_pos)
+  d.mocap_quat[:] = np.asarray(s0.data.mocap_quat)
+  np.testing.assert_allclose(T._object_pose_fn(env, 3)(d), pose[0], atol=1e-6)

@@ -38,6 +38,7 @@ of the frame (aligned to where the humanoid stands) when it loses balance.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -386,7 +387,23 @@ def _test_env(model: EgoPoseModel, kin_qpos: np.ndarray, obj_class: int,
   lib = library_lib.from_clips([clip], split=("test",))
   context = np.zeros((1, 2, int(model.info["context_size"])), np.float32)
   return EgoPoseEnv(lib, context, model.config.env,
-                    action_offset=model.action_offset, scene=model.scene)
+                    action_offset=model.action_offset,
+                    scene=_take_scene(model, obj))
+
+
+def _take_scene(model: EgoPoseModel, obj: str | None) -> Scene:
+  """The training scene, with the take's object added when the training
+  scene lacks it (a walk + sit policy still meets the platform of a step
+  take; the policy's observation holds no object)."""
+  if obj is None or obj in model.scene.objects:
+    return model.scene
+  return _scene_with(tuple(model.scene.objects) + (obj,),
+                     model.config.env.physics)
+
+
+@functools.lru_cache(maxsize=8)
+def _scene_with(objects: tuple[str, ...], physics_options) -> Scene:
+  return build_scene(objects, options=physics_options)
 
 
 _observe = jax.jit(egopose_observation)
