@@ -455,6 +455,12 @@ def test_cli(takes, tmp_path, capsys):
   rc = cli.main(["train", "kinpoly", "--stage", "dyna", "--data", path,
                  "--out", out])
   assert rc == 2 and "needs --init SL_RUN" in capsys.readouterr().err
+  # Nor does it train a take without its object (the env would drop it).
+  rc = cli.main(["train", "kinpoly", "--stage", "dyna", "--data", path,
+                 "--init", out, "--set", "objects=[]", "--out",
+                 str(tmp_path / "dyna")])
+  assert rc == 2 and "key 'objects' is [], but clips need" in \
+      capsys.readouterr().err
   rc = cli.main(["train", "kinpoly", "--data", path, "--out", out,
                  "--set", "bogus=1"])
   assert rc == 2 and "unknown KinSLConfig key" in capsys.readouterr().err

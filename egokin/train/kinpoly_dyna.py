@@ -373,7 +373,9 @@ def build(dataset, sl_run: str, cfg: DynaTrainConfig,
   from egokin.policies.uhc import load_uhc
   policy, params, sl_cfg = kinpoly_sl.load_kinpoly(sl_run)
   train_data, _ = kinpoly_sl.load_train_test(dataset, sl_cfg)
+  from egokin.train.uhc import check_objects
   lib, inputs = from_kin_data(train_data)
+  check_objects(lib, cfg.objects, key="objects")
   env = DynaEnv(lib, inputs, load_uhc(uhc_path), sl_cfg.policy,
                 cfg.env_config())
   return env, policy, params, sl_cfg, train_data

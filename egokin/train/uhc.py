@@ -168,7 +168,7 @@ def make_train_env(cfg: RunConfig, library):
   return ImitationEnv(library, env_cfg)
 
 
-def check_objects(library, objects) -> None:
+def check_objects(library, objects, key: str = "env.objects") -> None:
   """A run trains every clip with its object: the env drops an object its
   scene lacks without a word (a step clip on no platform), which is for
   humanoid-only benches, not for a controller's training.
@@ -182,7 +182,7 @@ def check_objects(library, objects) -> None:
     ids = [objs.OBJECTS[n].class_id for n in missing]
     clip = library.names[int(np.flatnonzero(np.isin(classes, ids))[0])]
     raise ValueError(
-        f"run config: key 'env.objects' is {list(objects)}, but clips need "
+        f"run config: key {key!r} is {list(objects)}, but clips need "
         f"{missing} (e.g. {clip!r}); add them, or leave those kinds out of "
         "'motions'")
 
