@@ -161,11 +161,13 @@ def test_reward_terms_hand_values(setup):
   r, terms, err = env.reward(up, gt_v, up, clip, frame)
   np.testing.assert_allclose(terms["head_position"], np.exp(-45 * 0.01),
                              rtol=1e-4)
-  np.testing.assert_allclose(terms["gt_pose"], np.exp(-5 * 0.1), rtol=1e-4)
+  # gt_pose compares joint rotations (the authors' pose_gt_diff): a lift
+  # leaves it at 1; the fall distance is still the position error.
+  np.testing.assert_allclose(terms["gt_pose"], 1.0, atol=1e-5)
   np.testing.assert_allclose(terms["kin_body_position"], 1.0, atol=1e-6)
   np.testing.assert_allclose(err, 0.1, rtol=1e-4)
   w = np.array([0.15, 0.15, 0.2, 0.2, 0.2, 0.1])
-  t = np.array([np.exp(-0.45), 1, 1, 1, np.exp(-0.5), 1])
+  t = np.array([np.exp(-0.45), 1, 1, 1, 1, 1])
   np.testing.assert_allclose(r, (w * t).sum() / w.sum(), rtol=1e-4)
   # The simulated body turned 0.1 rad about the vertical at its root (scipy
   # composes the root rotation), the kinematic target left at the ground
@@ -181,6 +183,14 @@ def test_reward_terms_hand_values(setup):
                              rtol=1e-3)
   np.testing.assert_allclose(terms["kin_body_rotation"], np.exp(-50 * 0.01),
                              rtol=1e-3)
+  # Against the ground truth, the local rotations (the root's is the one
+  # turned): the mean angle over 24, not squared, k = 5.
+  np.testing.assert_allclose(terms["gt_pose"], np.exp(-5 * 0.1 / 24),
+                             rtol=1e-4)
+  bent = gt_q.at[7 + 3 * 2].add(0.3)  # one hinge of the third joint
+  _, terms, _ = env.reward(bent, gt_v, bent, clip, frame)
+  np.testing.assert_allclose(terms["gt_pose"], np.exp(-5 * 0.3 / 24),
+                             rtol=1e-4)
   _, terms, _ = env.reward(turned, gt_v, turned, clip, frame)
   np.testing.assert_allclose(terms["kin_body_rotation"], 1.0, atol=1e-5)
   assert float(terms["head_orientation"]) < 0.7  # still against the truth

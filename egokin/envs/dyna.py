@@ -20,7 +20,10 @@ exp(-k d) logged as `reward/<name>`:
   head_orientation   angle(q_head(q), q_head(gt))^2              (rad^2)
   kin_body_rotation  mean over bodies of angle(sim, q~)^2        (rad^2)
   kin_body_position  mean over bodies of |x(q) - x(q~)|^2        (m^2)
-  gt_pose            mean over bodies of |x(q) - x(gt)| (not squared, m)
+  gt_pose            mean over the 24 local rotations (root orientation,
+                     then each joint relative to its parent) of
+                     angle(sim, gt), not squared (rad; the authors'
+                     `pose_gt_diff`, Eq. 3's j_rot against the ground truth)
   gt_angular_velocity |qd_t[3:] - qd_gt[3:]|^2
 (the kinematic terms are the dynamics self-supervision: the UHC can follow
 q~; the head and GT terms tie the result to the egocentric evidence.)
@@ -267,7 +270,9 @@ class DynaEnv:
         "head_orientation": jnp.square(ang(quat[h], gt_quat[h])),
         "kin_body_rotation": jnp.mean(jnp.square(ang(quat, kin_quat))),
         "kin_body_position": jnp.mean(jnp.sum(jnp.square(pos - kin_pos), -1)),
-        "gt_pose": jnp.mean(gt_err),
+        "gt_pose": jnp.mean(ang(kinematics.local_rotations(qpos),
+                                kinematics.local_rotations(
+                                    lib.qpos[clip, frame]))),
         "gt_angular_velocity": rewards.squared_distance(
             qvel[3:], lib.qvel[clip, frame, 3:]),
     }
