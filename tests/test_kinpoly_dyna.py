@@ -86,6 +86,45 @@ def setup():
   return lib, data, lib2, inputs, kin_cfg, uhc, env
 
 
+def test_episodes_restart_in_pi_inits_first_state(setup):
+  """Alg. 2, lines 6-8 (`init_start_prob`): pi_init's first state of each
+  take over its padded whole-take window is the one the estimator computes
+  on the take alone, and a restarted env sits at frame 0 in it (its step's
+  reward and done kept); an env not picked is untouched."""
+  _, data, lib2, _, kin_cfg, _, env = setup
+  policy = kin.make_kinematic_policy(kin_cfg)
+  params = policy.init(jax.random.PRNGKey(3))
+  jdata = jax.tree.map(jnp.asarray, data)
+  q0, v0 = jax.jit(lambda p, w: kdyna.init_start_states(policy, p, w))(
+      params, kd.whole_takes(jdata))
+  assert q0.shape == (2, C.NQ) and v0.shape == (2, C.NV)
+  for k in range(2):  # the shorter take is padded in the batch
+    n = int(data.length[k])
+    alone = kd.whole_takes(jdata, n)
+    qk, vk = jax.jit(policy.initial_state)(
+        params, jax.tree.map(lambda x, k=k: x[k], alone.inputs))
+    np.testing.assert_allclose(q0[k], qk, atol=1e-5)
+    np.testing.assert_allclose(v0[k], vk, atol=1e-5)
+  state = jax.jit(jax.vmap(env.reset))(
+      jax.random.split(jax.random.PRNGKey(0), 2))
+  state = state.replace(reward=jnp.array([0.3, 0.7]),
+                        done=jnp.array([1.0, 1.0]))
+  out = jax.jit(kdyna.restart_from_init, static_argnums=0)(
+      env, state, q0, v0, jnp.array([True, False]))
+  c = int(state.info["clip"][0])
+  np.testing.assert_allclose(out.data.qpos[0, :C.NQ], q0[c], atol=1e-6)
+  np.testing.assert_allclose(out.data.qvel[0, :C.NV], v0[c], atol=1e-6)
+  assert int(out.info["frame"][0]) == 0 and int(out.info["steps"][0]) == 0
+  np.testing.assert_allclose(out.obs[0], env.observe(q0[c], c, 0), atol=1e-5)
+  np.testing.assert_array_equal(out.reward, state.reward)
+  np.testing.assert_array_equal(out.done, state.done)
+  jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[1], b[1]),
+               (out.data, out.obs, out.info), (state.data, state.obs,
+                                               state.info))
+  with pytest.raises(ValueError, match="init_start_prob"):
+    _one_epoch_cfg(init_start_prob=1.5)
+
+
 def test_gaussian_log_prob_matches_scipy():
   mean = np.array([[0.1, -0.2, 0.3]])
   a = np.array([[0.12, -0.25, 0.31]])
@@ -277,14 +316,16 @@ def test_config_round_trip_and_errors():
 @pytest.mark.slow
 def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   """One Alg. 2 iteration (finite metrics, params move), exact resume, and
-  MJX vs C MuJoCo estimation of the same take agreeing within parity."""
+  MJX vs C MuJoCo estimation of the same take agreeing within parity. Its
+  episodes (2 steps of 3 per iteration) restart from pi_init's state."""
   from egokin import estimate
   from egokin.train.loop import train
   lib, data, lib2, inputs, kin_cfg, uhc, env = setup
   policy = kin.make_kinematic_policy(kin_cfg)
   params = policy.init(jax.random.PRNGKey(1))
   sl_cfg = kinpoly_sl.KinSLConfig(policy=kin_cfg)
-  cfg = _one_epoch_cfg(checkpoint_every=1)
+  cfg = _one_epoch_cfg(checkpoint_every=1, init_start_prob=1.0,
+                       max_episode_steps=2)
   dev = jax.tree.map(jnp.asarray, data)
   step = kdyna.make_train_step(env, policy, cfg, sl_cfg, dev)
   make = lambda: kdyna.make_train_state(jax.random.PRNGKey(0), env, policy,  # noqa: E731

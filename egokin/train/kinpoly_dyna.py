@@ -68,6 +68,11 @@ class DynaTrainConfig:
   max_grad_norm: float = 40.0
   value_hidden_sizes: tuple[int, ...] = (512, 256)
   sl_weight: float = 1.0  # scales the supervised loss of visited states
+  # Episode starts (Alg. 2, lines 6-8): with this probability a new episode
+  # starts at its take's first frame in pi_init's estimate of the first
+  # pose and velocity (the current params', over the whole take, as at test
+  # time); otherwise at a random frame in the ground-truth state.
+  init_start_prob: float = 0.0
   # Env.
   fall_distance: float = 0.5
   max_episode_steps: int = 150
@@ -93,6 +98,9 @@ class DynaTrainConfig:
     if self.sl_epochs < 0 or self.eval_every < 0 or self.ppo_epochs < 0:
       raise ValueError("DynaTrainConfig: ppo_epochs, sl_epochs and "
                        "eval_every must be >= 0")
+    if not 0.0 <= self.init_start_prob <= 1.0:
+      raise ValueError("DynaTrainConfig.init_start_prob must be in [0, 1], "
+                       f"got {self.init_start_prob}")
     if self.ppo_epochs == 0 and self.sl_epochs == 0:
       raise ValueError("DynaTrainConfig: ppo_epochs and sl_epochs are both 0 "
                        "(nothing would train)")
@@ -175,6 +183,33 @@ def compute_visited_sl_loss(policy, params, carry, obs, qpos, gt_next,
   return loss, terms
 
 
+def init_start_states(policy, params, windows: kd.Windows):
+  """(q0 (K, 76), qd0 (K, 75)) pi_init's first state of every take from its
+  whole-take window (`kinpoly_data.whole_takes`), without gradient: where
+  Alg. 2's episodes start (`init_start_prob`)."""
+  q0, v0 = jax.vmap(policy.initial_state, (None, 0, 0))(
+      params, windows.inputs, windows.mask)
+  return jax.lax.stop_gradient(q0), jax.lax.stop_gradient(v0)
+
+
+def restart_from_init(env: DynaEnv, state, q0, v0, pick):
+  """The batched env `state` with the envs where `pick` (B,) restarted at
+  frame 0 of their (fresh) clip in the state (q0, v0)[clip]; the step's
+  reward, done, truncation and metrics stay (they belong to the ended
+  episode)."""
+  clip = state.info["clip"]
+  fresh = jax.vmap(env.reset_to)(clip, jnp.zeros_like(clip), q0[clip],
+                                 state.info["rng"], None, v0[clip])
+
+  def where(a, b):
+    return jnp.where(pick.reshape(pick.shape + (1,) * (a.ndim - 1)), a, b)
+  info = dict(state.info)
+  for k in ("frame", "steps"):
+    info[k] = where(fresh.info[k], state.info[k])
+  return state.replace(data=jax.tree.map(where, fresh.data, state.data),
+                       obs=where(fresh.obs, state.obs), info=info)
+
+
 def make_value(cfg: DynaTrainConfig) -> MLP:
   return MLP(tuple(cfg.value_hidden_sizes), 1, "tanh", out_scale=1.0)
 
@@ -227,19 +262,31 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
   lib = env.library
   step_v = jax.vmap(policy.step, (None, 0, 0))
   sigma = jnp.exp(cfg.log_std)  # traced in a sweep
+  init_starts = isinstance(cfg.init_start_prob, jax.Array) or \
+      cfg.init_start_prob > 0
+  whole = kd.whole_takes(data) if init_starts else None
 
   def value(vp, obs):
     return value_net.apply(vp, obs)[..., 0]
 
   def rollout(ts, key):
+    if init_starts:
+      q0, v0 = init_start_states(policy, ts.params, whole)
+
     def body(c, k):
       s, h = c
+      if init_starts:
+        k, k_start = jax.random.split(k)
       h_new, mean = step_v(ts.params, h, s.obs)
       a = mean + sigma * jax.random.normal(k, mean.shape)
       logp = gaussian_log_prob(mean, a, cfg.log_std)
       clip, frame = s.info["clip"], s.info["frame"]
       nxt = jnp.minimum(frame + 1, lib.lengths[clip] - 1)
       s2 = jax.vmap(env.step)(s, a)
+      if init_starts:
+        pick = (s2.done > 0) & (jax.random.uniform(k_start, s2.done.shape)
+                                < cfg.init_start_prob)
+        s2 = restart_from_init(env, s2, q0, v0, pick)
       h0 = policy.initial_carry(ts.params)
       h_new = jnp.where(s2.done[:, None] > 0, h0[None], h_new)
       tr = DynaTransition(obs=s.obs, carry=h, action=a, log_prob=logp,
