@@ -13,7 +13,7 @@ the head height) against the take's length, and the MPJPE (mm, pelvis
 relative) of the frames before it. By default the loop starts from pi_init's
 pose and velocity; --gt-start starts from the take's ground-truth first
 pose and velocity instead (the state Alg. 2's training episodes start
-from), which separates pi_init's error from the loop's. The S_inter of `egokin report` only says whether a
+from, unless `init_start_prob` > 0), which separates pi_init's error from the loop's. The S_inter of `egokin report` only says whether a
 take fell; this says when.
 """
 import argparse
