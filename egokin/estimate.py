@@ -97,11 +97,12 @@ class Models:
     return self.policy.cfg
 
 
-def load_models(kinpoly: str | None = None, uhc: str | None = None
-                ) -> Models:
+def load_models(kinpoly: str | None = None, uhc: str | None = None,
+                controller: UHC | None = None) -> Models:
   """Loads a kinematic-policy run (Alg. 2 `dyna` run, or an Alg. 1 `sl`
   run; default the shipped assets/kinpoly/dyna, else assets/kinpoly/sl) and
-  a UHC (default assets/uhc)."""
+  a UHC (default assets/uhc; `controller`: the one loaded from `uhc`
+  already)."""
   from egokin.train import kinpoly_sl  # pylint: disable=import-outside-toplevel
   if kinpoly is None:
     kinpoly = DEFAULT_KINPOLY if os.path.isdir(DEFAULT_KINPOLY) \
@@ -111,7 +112,8 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None
                             "with `egokin train kinpoly`)")
   stage = kinpoly_sl.run_stage(kinpoly)
   policy, params, _ = kinpoly_sl.load_policy(kinpoly)
-  controller = load_uhc(uhc)
+  if controller is None:
+    controller = load_uhc(uhc)
   return Models(policy=policy, params=params, uhc=controller,
                 source={"kinpoly": os.path.abspath(kinpoly), "stage": stage,
                         "uhc": os.path.abspath(uhc) if uhc else "assets/uhc"})

@@ -247,21 +247,29 @@ def _ground_truth(checkpoint: str | None) -> Method:
                 description="the ground-truth motion (checks the evaluation)")
 
 
-def _uhc_replay(checkpoint: str | None, uhc: str | None = None) -> Method:
-  from egokin.policies import uhc as uhc_lib
-  from egokin.report import replay
-  path = checkpoint or uhc or uhc_lib.DEFAULT_DIR
+def load_method_uhc(name: str, path: str | None = None,
+                    flag: str = "--uhc DIR"):
+  """(controller, path): the UHC a method tracks with (default assets/uhc),
+  or MethodUnavailable naming the method, the path, the error and `flag`,
+  the option that picks another."""
+  from egokin.policies import uhc as uhc_lib  # pylint: disable=import-outside-toplevel
+  path = path or uhc_lib.DEFAULT_DIR
   try:
-    controller = uhc_lib.load_uhc(path)
-  except FileNotFoundError:
+    return uhc_lib.load_uhc(path), path
+  except FileNotFoundError as e:
     raise MethodUnavailable(
-        f"no UHC at {path} (a folder with uhc.json and uhc.npz, or a `egokin "
-        "train uhc` run directory); pass --uhc DIR or --checkpoint "
-        "uhc-replay=DIR") \
-        from None
+        f"{name}: no UHC at {path} ({e}); pass {flag}") from None
   except (ValueError, KeyError) as e:  # e.g. an older checkpoint layout
-    raise MethodUnavailable(f"cannot load the UHC at {path}: "
-                            f"{type(e).__name__}: {e}") from None
+    raise MethodUnavailable(f"{name}: cannot load the UHC at {path} "
+                            f"({type(e).__name__}: {e}); pass {flag}") \
+        from None
+
+
+def _uhc_replay(checkpoint: str | None, uhc: str | None = None) -> Method:
+  from egokin.report import replay
+  controller, path = load_method_uhc(
+      "uhc-replay", checkpoint or uhc,
+      "--uhc DIR or --checkpoint uhc-replay=DIR")
   return Method(
       "uhc-replay", functools.partial(replay.replay_take, controller),
       checkpoints=(path,), simulated=True,

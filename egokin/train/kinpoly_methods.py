@@ -72,15 +72,6 @@ def _unavailable(name: str, path: str, e: Exception):
       f"--checkpoint {name}=RUN")
 
 
-def _check_uhc(name: str, uhc: str | None) -> None:
-  """A given UHC that is not there: skipped, naming the UHC (not the run)."""
-  if uhc is not None and not os.path.isdir(uhc):
-    from egokin.report import methods  # pylint: disable=import-outside-toplevel
-    raise methods.MethodUnavailable(
-        f"{name}: no UHC at {uhc} (a folder with uhc.json and uhc.npz, or a "
-        "`egokin train uhc` run directory); pass --uhc DIR")
-
-
 def _kinematic_rollout(policy, params, inputs: dict) -> np.ndarray:
   import jax  # pylint: disable=import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
@@ -100,24 +91,13 @@ def _sl(name: str, with_uhc: bool):
     from egokin.train import kinpoly_sl
     # pylint: enable=import-outside-toplevel
     path = checkpoint or DEFAULTS[name]
-    if with_uhc:
-      _check_uhc(name, uhc)
+    controller, uhc_path = (methods.load_method_uhc(name, uhc) if with_uhc
+                            else (None, None))
     try:
       policy, params, _ = kinpoly_sl.load_kinpoly(path)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
-    checkpoints = (path,)
-    controller = None
-    if with_uhc:
-      from egokin.policies import uhc as uhc_lib  # pylint: disable=import-outside-toplevel
-      uhc_path = uhc or uhc_lib.DEFAULT_DIR
-      try:
-        controller = uhc_lib.load_uhc(uhc_path)
-      except (FileNotFoundError, ValueError, KeyError) as e:
-        raise methods.MethodUnavailable(
-            f"{name}: no UHC at {uhc_path} ({type(e).__name__}: {e}); pass "
-            "--uhc DIR") from None
-      checkpoints += (uhc_path,)
+    checkpoints = (path,) + ((uhc_path,) if with_uhc else ())
 
     def predict(inputs) -> dict[str, Any]:
       x = take_inputs(inputs)
@@ -155,9 +135,9 @@ def _dyna(name: str, table: str, description: str, check=None):
     from egokin.report import methods
     # pylint: enable=import-outside-toplevel
     path = checkpoint or DEFAULTS[name]
-    _check_uhc(name, uhc)
+    controller, _ = methods.load_method_uhc(name, uhc)
     try:
-      models = estimate.load_models(path, uhc)
+      models = estimate.load_models(path, uhc, controller=controller)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
     reason = check(models) if check else None
