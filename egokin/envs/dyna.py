@@ -30,7 +30,9 @@ q~; the head and GT terms tie the result to the egocentric evidence.)
 
 Episodes start at a random frame of a random take in the take's pose and
 velocity with the take's object placed (reusing `ImitationEnv`'s scene,
-start and object machinery; `reset_to` for evaluation); they end on a fall
+start and object machinery; `reset_to` for evaluation), or, given
+`EpisodeStarts` (Alg. 2, lines 6-8), with its probability at the take's
+first frame in a given state (pi_init's estimate); they end on a fall
 (mean body-position error to the ground truth > `fall_distance`), a
 diverged simulation, the take's end or `max_episode_steps`.
 """
@@ -43,6 +45,7 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from egokin import kinematics, physics
 from egokin import rotations as rot
@@ -77,6 +80,19 @@ class DynaConfig:
   fall_distance: float = 0.5
   max_episode_steps: int = 150
   backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs)
+
+
+@struct.dataclass
+class EpisodeStarts:
+  """Where new episodes may start besides the ground truth (Alg. 2, lines
+  6-8): with probability `prob` a new episode of take k starts at its frame
+  0 in (qpos[k], qvel[k]) (pi_init's estimate of the first state), else at
+  a random frame in the ground-truth state. Passed to `DynaEnv.reset` /
+  `DynaEnv.step` (unbatched: every env of a vmapped batch shares it)."""
+
+  qpos: jnp.ndarray  # (K, 76)
+  qvel: jnp.ndarray  # (K, 75)
+  prob: jnp.ndarray  # ()
 
 
 def frame_inputs(inputs: Mapping[str, jnp.ndarray], clip, t
@@ -190,10 +206,21 @@ class DynaEnv:
     frame = jax.random.randint(kf, (), 0, last + 1)
     return clip, frame
 
-  def reset(self, key: jax.Array) -> State:
+  def reset(self, key: jax.Array, starts: EpisodeStarts | None = None
+            ) -> State:
+    """A new episode at a random (take, frame) in the ground-truth state;
+    with `starts`, at the take's frame 0 in its given state with
+    probability `starts.prob`."""
     k_ep, k_next = jax.random.split(key)
     clip, frame = self._sample_start(k_ep)
-    return self.reset_to(clip, frame, key=k_next)
+    if starts is None:
+      return self.reset_to(clip, frame, key=k_next)
+    first = jax.random.uniform(jax.random.fold_in(k_ep, 1)) < starts.prob
+    frame = jnp.where(first, 0, frame)
+    lib = self.library
+    qpos = jnp.where(first, starts.qpos[clip], lib.qpos[clip, frame])
+    qvel = jnp.where(first, starts.qvel[clip], lib.qvel[clip, frame])
+    return self.reset_to(clip, frame, qpos=qpos, key=k_next, qvel=qvel)
 
   # --- stepping -------------------------------------------------------------
 
@@ -208,7 +235,10 @@ class DynaEnv:
     ctrl, wrench = uhc_control(self.uhc, q, v, target)
     return self._sim.physics_step(data, ctrl, wrench), target
 
-  def step(self, state: State, action: jnp.ndarray) -> State:
+  def step(self, state: State, action: jnp.ndarray,
+           starts: EpisodeStarts | None = None) -> State:
+    """One policy step; an ended episode is replaced by `reset(.., starts)`
+    (the step's reward, done and metrics are the ended episode's)."""
     info, lib = state.info, self.library
     clip, frame = info["clip"], info["frame"]
     data, target = self.simulate(state.data, action)
@@ -225,7 +255,7 @@ class DynaEnv:
                  | (steps >= self.cfg.max_episode_steps)) & ~fell
     done = fell | truncated
     k_ep, k_next = jax.random.split(info["rng"])
-    fresh = self.reset(k_ep)
+    fresh = self.reset(k_ep, starts)
     cont = State(data=data, obs=self.observe(q1, clip, frame1), reward=r,
                  done=done.astype(jnp.float32), metrics=state.metrics,
                  info={"clip": clip, "frame": frame1, "steps": steps,

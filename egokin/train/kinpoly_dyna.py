@@ -34,7 +34,7 @@ import optax
 from flax import struct
 
 from egokin import config_json
-from egokin.envs.dyna import DynaConfig, DynaEnv
+from egokin.envs.dyna import DynaConfig, DynaEnv, EpisodeStarts
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
 from egokin.policies import kinematic as kin
@@ -149,6 +149,7 @@ class DynaTransition:
   done: jnp.ndarray
   truncation: jnp.ndarray
   qpos: jnp.ndarray  # (T, B, 76) simulated q_t
+  gt_now: jnp.ndarray  # (T, B, 76) ground truth of frame t
   gt_next: jnp.ndarray  # (T, B, 76) ground truth of frame t + 1
   metrics: Any
 
@@ -163,19 +164,23 @@ def _adam(lr, clip):
   return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
 
 
-def compute_visited_sl_loss(policy, params, carry, obs, qpos, gt_next,
-                            weights: Mapping[str, float]):
+def compute_visited_sl_loss(policy, params, carry, obs, qpos, gt_now,
+                            gt_next, weights: Mapping[str, float]):
   """Eq. 2's per-frame terms on visited states, all (N, ...) leading axes.
 
   The mean action of pi_step at (h_t, c_t), integrated from the simulated
   q_t, against the ground-truth next pose; root_vel compares the action's
-  velocities with those that take q_t to the ground truth.
+  velocities with the ground truth's own (`action_from_poses` of frames t
+  and t + 1, as Alg. 1's loss has it). (Those that take the simulated q_t
+  to the ground truth in one frame were the target until 2026-12-21: a
+  drift of 0.2 m asks for 6 m/s, a term that dominated the loss; in a tiny
+  CPU run the policy then overshot on the ground truth's own states.)
   """
   _, mean = jax.vmap(policy.step, (None, 0, 0))(params, carry, obs)
   pred = jax.vmap(ac.integrate)(qpos, mean)
   terms = {k: jnp.mean(v) for k, v in
            kinpoly_sl.pose_errors(pred, gt_next).items()}
-  target = jax.vmap(ac.action_from_poses)(qpos, gt_next)
+  target = jax.vmap(ac.action_from_poses)(gt_now, gt_next)
   terms["root_vel"] = jnp.mean(jnp.sum(jnp.square(mean[:, :6]
                                                   - target[:, :6]), -1))
   loss = sum(weights[k] * terms[k] for k in
@@ -186,28 +191,10 @@ def compute_visited_sl_loss(policy, params, carry, obs, qpos, gt_next,
 def init_start_states(policy, params, windows: kd.Windows):
   """(q0 (K, 76), qd0 (K, 75)) pi_init's first state of every take from its
   whole-take window (`kinpoly_data.whole_takes`), without gradient: where
-  Alg. 2's episodes start (`init_start_prob`)."""
+  Alg. 2's episodes start (`init_start_prob`, `dyna.EpisodeStarts`)."""
   q0, v0 = jax.vmap(policy.initial_state, (None, 0, 0))(
       params, windows.inputs, windows.mask)
   return jax.lax.stop_gradient(q0), jax.lax.stop_gradient(v0)
-
-
-def restart_from_init(env: DynaEnv, state, q0, v0, pick):
-  """The batched env `state` with the envs where `pick` (B,) restarted at
-  frame 0 of their (fresh) clip in the state (q0, v0)[clip]; the step's
-  reward, done, truncation and metrics stay (they belong to the ended
-  episode)."""
-  clip = state.info["clip"]
-  fresh = jax.vmap(env.reset_to)(clip, jnp.zeros_like(clip), q0[clip],
-                                 state.info["rng"], None, v0[clip])
-
-  def where(a, b):
-    return jnp.where(pick.reshape(pick.shape + (1,) * (a.ndim - 1)), a, b)
-  info = dict(state.info)
-  for k in ("frame", "steps"):
-    info[k] = where(fresh.info[k], state.info[k])
-  return state.replace(data=jax.tree.map(where, fresh.data, state.data),
-                       obs=where(fresh.obs, state.obs), info=info)
 
 
 def make_value(cfg: DynaTrainConfig) -> MLP:
@@ -262,37 +249,33 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
   lib = env.library
   step_v = jax.vmap(policy.step, (None, 0, 0))
   sigma = jnp.exp(cfg.log_std)  # traced in a sweep
-  init_starts = isinstance(cfg.init_start_prob, jax.Array) or \
-      cfg.init_start_prob > 0
-  whole = kd.whole_takes(data) if init_starts else None
+  whole = kd.whole_takes(data) if cfg.init_start_prob > 0 else None
 
   def value(vp, obs):
     return value_net.apply(vp, obs)[..., 0]
 
   def rollout(ts, key):
-    if init_starts:
-      q0, v0 = init_start_states(policy, ts.params, whole)
+    starts = None
+    if whole is not None:  # pi_init's first states under the current params
+      starts = EpisodeStarts(*init_start_states(policy, ts.params, whole),
+                             prob=jnp.asarray(cfg.init_start_prob))
+    env_step = jax.vmap(env.step, (0, 0, None))
 
     def body(c, k):
       s, h = c
-      if init_starts:
-        k, k_start = jax.random.split(k)
       h_new, mean = step_v(ts.params, h, s.obs)
       a = mean + sigma * jax.random.normal(k, mean.shape)
       logp = gaussian_log_prob(mean, a, cfg.log_std)
       clip, frame = s.info["clip"], s.info["frame"]
       nxt = jnp.minimum(frame + 1, lib.lengths[clip] - 1)
-      s2 = jax.vmap(env.step)(s, a)
-      if init_starts:
-        pick = (s2.done > 0) & (jax.random.uniform(k_start, s2.done.shape)
-                                < cfg.init_start_prob)
-        s2 = restart_from_init(env, s2, q0, v0, pick)
+      s2 = env_step(s, a, starts)
       h0 = policy.initial_carry(ts.params)
       h_new = jnp.where(s2.done[:, None] > 0, h0[None], h_new)
       tr = DynaTransition(obs=s.obs, carry=h, action=a, log_prob=logp,
                           reward=s2.reward, done=s2.done,
                           truncation=s2.info["truncation"],
                           qpos=s.data.qpos[:, :C.NQ],
+                          gt_now=lib.qpos[clip, frame],
                           gt_next=lib.qpos[clip, nxt], metrics=s2.metrics)
       return (s2, h_new), tr
     keys = jax.random.split(key, cfg.unroll_length)
@@ -339,7 +322,8 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
   def sl_mb(c, mb):
     def loss_fn(p):
       loss, terms = compute_visited_sl_loss(policy, p, mb["carry"], mb["obs"],
-                                            mb["qpos"], mb["gt_next"],
+                                            mb["qpos"], mb["gt_now"],
+                                            mb["gt_next"],
                                             weights)
       return cfg.sl_weight * loss, terms
     c, loss, terms = sl_update(*c, "step", loss_fn)
@@ -369,7 +353,7 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
              "action": flat(traj.action), "log_prob": flat(traj.log_prob),
              "adv": flat(adv), "target": flat(vs),
              "mask": flat(1.0 - traj.truncation), "qpos": flat(traj.qpos),
-             "gt_next": flat(traj.gt_next)}
+             "gt_now": flat(traj.gt_now), "gt_next": flat(traj.gt_next)}
     if cfg.ppo_epochs:  # 0: the "supervised part only" ablation (Table 2)
       (step_params, vp, o_p, o_v, _), ppo_m = epochs(
           ppo_mb, (ts.params["step"], ts.value_params, ts.opt_policy,
