@@ -56,6 +56,7 @@ from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
 from egokin.policies import fast
+from egokin.policies.uhc import DEFAULT_DIR as DEFAULT_UHC
 from egokin.policies.uhc import UHC, load_uhc, uhc_controls
 
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(
@@ -101,8 +102,8 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None,
                 controller: UHC | None = None) -> Models:
   """Loads a kinematic-policy run (Alg. 2 `dyna` run, or an Alg. 1 `sl`
   run; default the shipped assets/kinpoly/dyna, else assets/kinpoly/sl) and
-  a UHC (default assets/uhc; `controller`: the one loaded from `uhc`
-  already)."""
+  a UHC (default assets/uhc). `controller`: the UHC already loaded from
+  `uhc` (which then only names it in `source`)."""
   from egokin.train import kinpoly_sl  # pylint: disable=import-outside-toplevel
   if kinpoly is None:
     kinpoly = DEFAULT_KINPOLY if os.path.isdir(DEFAULT_KINPOLY) \
@@ -112,11 +113,12 @@ def load_models(kinpoly: str | None = None, uhc: str | None = None,
                             "with `egokin train kinpoly`)")
   stage = kinpoly_sl.run_stage(kinpoly)
   policy, params, _ = kinpoly_sl.load_policy(kinpoly)
+  uhc = uhc or DEFAULT_UHC
   if controller is None:
     controller = load_uhc(uhc)
   return Models(policy=policy, params=params, uhc=controller,
                 source={"kinpoly": os.path.abspath(kinpoly), "stage": stage,
-                        "uhc": os.path.abspath(uhc) if uhc else "assets/uhc"})
+                        "uhc": os.path.abspath(uhc)})
 
 
 def _step_fn(models: Models):

@@ -351,6 +351,10 @@ def test_export_kinpoly_round_trip_and_errors(trained, cfg, tmp_path):
   uhc_lib.save_uhc(str(tmp_path / "uhc"), u)
   models = estimate.load_models(out, str(tmp_path / "uhc"))
   assert models.source["stage"] == "sl"
+  assert models.source["uhc"] == os.path.abspath(tmp_path / "uhc")
+  # A controller passed in is used as is; `uhc` only names it.
+  again = estimate.load_models(out, str(tmp_path / "uhc"), controller=u)
+  assert again.uhc is u and again.source == models.source
   jax.tree.map(np.testing.assert_array_equal, models.params, want)
   with np.load(os.path.join(out, "kinpoly.npz")) as z:
     arrays = {k: z[k] for k in z.files}

@@ -135,9 +135,9 @@ def _dyna(name: str, table: str, description: str, check=None):
     from egokin.report import methods
     # pylint: enable=import-outside-toplevel
     path = checkpoint or DEFAULTS[name]
-    controller, _ = methods.load_method_uhc(name, uhc)
+    controller, uhc_path = methods.load_method_uhc(name, uhc)
     try:
-      models = estimate.load_models(path, uhc, controller=controller)
+      models = estimate.load_models(path, uhc_path, controller=controller)
     except (FileNotFoundError, ValueError, KeyError) as e:
       raise _unavailable(name, path, e) from None
     reason = check(models) if check else None
