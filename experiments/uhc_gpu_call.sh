@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call of the shipped UHC's training run (experiments/uhc_h100.json).
 #
-#   RUN=runs/uhc BUDGET=480 PACK=$OUT bash experiments/uhc_gpu_call.sh
+#   RUN=/tmp/runs/uhc BUDGET=480 PACK=$OUT bash experiments/uhc_gpu_call.sh
 #
 # Trains for at most BUDGET seconds of wall time, continuing the newest
 # checkpoint in RUN if there is one (SIGINT at the deadline: the loop writes a
@@ -12,7 +12,10 @@
 # With INIT=DIR and no checkpoint in RUN, the run starts from DIR's newest
 # checkpoint (`egokin train uhc --init`), from scratch if that fails. Unpack with
 #   cat uhc_run.tgz.part-* | tar xzf - -C DIR
-# The device calls that trained the shipped controller are listed in docs/UHC.md.
+# Keep RUN outside the repository (e.g. /tmp/runs/NAME): on 2026-12-21 a run
+# under .gpu/runs was gone at the next call on the same warm machine, and the
+# call trained again from INIT. The device calls that trained the shipped
+# controller are listed in docs/UHC.md.
 set -euo pipefail
 export EGOKIN_CACHE=${EGOKIN_CACHE:-/tmp/egokin_cache}  # motions synthesized once
 RUN=${RUN:-runs/uhc}
