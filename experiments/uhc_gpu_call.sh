@@ -18,7 +18,7 @@
 # controller are listed in docs/UHC.md.
 set -euo pipefail
 export EGOKIN_CACHE=${EGOKIN_CACHE:-/tmp/egokin_cache}  # motions synthesized once
-RUN=${RUN:-runs/uhc}
+RUN=${RUN:-/tmp/runs/uhc}
 BUDGET=${BUDGET:-480}
 CONFIG=${CONFIG:-experiments/uhc_h100.json}
 args=(train uhc --config "$CONFIG" --out "$RUN")
