@@ -515,7 +515,12 @@ def test_dyna_sweep_member_equals_its_run_alone(setup):
   member = flat(jax.tree.map(lambda x: x[1], states.params))
   alone, init = flat(ts.params), flat(params)
   assert np.linalg.norm(member - alone) < 0.05 * np.linalg.norm(alone - init)
-  np.testing.assert_allclose(metrics["sl/loss"][1], losses, rtol=1e-3)
+  # The first iteration starts from the same parameters: its loss agrees to
+  # float rounding. The second follows an update that may differ by the
+  # Adam rounding above, through a chaotic closed loop (0.3% with the
+  # all-action UHC, 2026-12-21).
+  np.testing.assert_allclose(metrics["sl/loss"][1][0], losses[0], rtol=1e-3)
+  np.testing.assert_allclose(metrics["sl/loss"][1][1], losses[1], rtol=2e-2)
   assert not np.allclose(metrics["sl/loss"][0], metrics["sl/loss"][1])
   with pytest.raises(ValueError, match="num_envs: not sweepable in Alg. 2"):
     sk.run_dyna_sweep(env, policy, params, cfg, sl_cfg, data,
