@@ -484,8 +484,8 @@ def test_dyna_sweep_member_equals_its_run_alone(setup):
   log-std) computes what `make_train_step` of its config computes alone
   (C MuJoCo backend: the physics callback sees members x envs)."""
   from egokin.train import sweep_kinpoly as sk
-  _, data, lib2, inputs, kin_cfg, _, _ = setup
-  env = dyna.DynaEnv(lib2, inputs, uhc_lib.load_uhc(), kin_cfg,
+  _, data, lib2, inputs, kin_cfg, uhc, _ = setup
+  env = dyna.DynaEnv(lib2, inputs, uhc, kin_cfg,
                      dyna.DynaConfig(objects=("chair",), backend="mujoco",
                                      max_episode_steps=20))
   policy = kin.make_kinematic_policy(kin_cfg)
@@ -515,12 +515,7 @@ def test_dyna_sweep_member_equals_its_run_alone(setup):
   member = flat(jax.tree.map(lambda x: x[1], states.params))
   alone, init = flat(ts.params), flat(params)
   assert np.linalg.norm(member - alone) < 0.05 * np.linalg.norm(alone - init)
-  # The first iteration starts from the same parameters: its loss agrees to
-  # float rounding. The second follows an update that may differ by the
-  # Adam rounding above, through a chaotic closed loop (0.3% with the
-  # all-action UHC, 2026-12-21).
-  np.testing.assert_allclose(metrics["sl/loss"][1][0], losses[0], rtol=1e-3)
-  np.testing.assert_allclose(metrics["sl/loss"][1][1], losses[1], rtol=2e-2)
+  np.testing.assert_allclose(metrics["sl/loss"][1], losses, rtol=1e-3)
   assert not np.allclose(metrics["sl/loss"][0], metrics["sl/loss"][1])
   with pytest.raises(ValueError, match="num_envs: not sweepable in Alg. 2"):
     sk.run_dyna_sweep(env, policy, params, cfg, sl_cfg, data,
