@@ -423,12 +423,13 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
   """
   import os  # pylint: disable=import-outside-toplevel
   from egokin.io import atomic_write_json
+  from egokin.policies.uhc import DEFAULT_DIR as uhc_default_dir
   from egokin.train.loop import train
   env, policy, params, sl_cfg, data = build(dataset, sl_run, cfg, uhc_path)
   os.makedirs(out_dir, exist_ok=True)
   atomic_write_json(os.path.join(out_dir, kinpoly_sl.DYNA_META), {
       "sl_run": os.path.abspath(sl_run),
-      "uhc": os.path.abspath(uhc_path) if uhc_path else "assets/uhc",
+      "uhc": os.path.abspath(uhc_path or uhc_default_dir),
       "dataset": str(dataset) if isinstance(dataset, (str, os.PathLike))
       else type(dataset).__name__,
       "takes": list(env.library.names), "kinpoly_sl": sl_cfg.to_dict()})
