@@ -65,6 +65,19 @@ def test_brax_kwargs_match_egokin():
     uhc.brax_train_kwargs(PPOConfig(num_envs=24, unroll_length=2), 1)
 
 
+def test_physics_overrides():
+  from egokin.commands.bench_uhc import imitation_config
+  cfg = imitation_config(["iterations=1", "solver=CG", "ls_iterations=4"])
+  assert (cfg.physics.iterations, cfg.physics.solver,
+          cfg.physics.ls_iterations) == (1, "CG", 4)
+  assert cfg.physics.n_substeps == 15
+  assert imitation_config().physics == ImitationConfig().physics
+  with pytest.raises(ValueError, match="unknown PhysicsOptions key"):
+    imitation_config(["iteration=1"])
+  with pytest.raises(ValueError, match="iterations"):
+    imitation_config(["iterations=fast"])
+
+
 @pytest.mark.slow
 def test_bench_brax_row(env):
   row = uhc.bench_brax(env, TINY, iterations=1)

@@ -5,7 +5,9 @@
 Per env count: one row for egokin's trainer and, with --brax, one for Brax's
 `ppo.train` on the same env (`egokin.bench.uhc`). The PPO settings are the
 UHC defaults (`PPOConfig`) with `--unroll`, `--set key=value` overrides;
-the JSON is rewritten after every row.
+`--physics key=value` overrides the simulator settings (`PhysicsOptions`:
+solver, iterations, ls_iterations, jacobian, ...), recorded in the JSON's
+header, which is rewritten after every row.
 """
 
 from __future__ import annotations
@@ -21,6 +23,16 @@ def _fmt_row(r: dict) -> str:
           f"physics/s={r['physics_steps_per_s']:>11.0f} "
           f"iteration={r['iteration_s']:.3f}s compile={r['compile_s']:.1f}s"
           + (f" mem={mem:.2f}GiB" if mem else ""))
+
+
+def imitation_config(physics_sets=()):
+  """The default `ImitationConfig` with `--physics key=value` overrides of
+  its `PhysicsOptions` (ValueError naming an unknown key or a bad value)."""
+  from egokin import config_json
+  from egokin.envs.imitation import ImitationConfig
+  cfg = ImitationConfig()
+  return dataclasses.replace(cfg, physics=config_json.replace_from_strings(
+      cfg.physics, physics_sets))
 
 
 def _run(args) -> int:
@@ -40,6 +52,7 @@ def _run(args) -> int:
   # One library and one set of MJX models for every env count: the grouped
   # env is re-batched with `with_num_envs`, which rebuilds nothing.
   env = uhc.make_env(objects, clips=args.clips, kinds=kinds,
+                     config=imitation_config(args.physics),
                      grouped=args.grouped,
                      num_envs=envs[0] if (args.grouped and envs) else None)
   header = {"device": bp.device_name(),
@@ -102,5 +115,9 @@ def register(sub) -> None:
                  help="clips in the synthetic library")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="PPOConfig override (repeatable), e.g. num_epochs=5")
+  p.add_argument("--physics", action="append", default=[],
+                 metavar="KEY=VALUE",
+                 help="PhysicsOptions override (repeatable), e.g. "
+                      "iterations=1, ls_iterations=4, solver=CG")
   p.add_argument("--json", help="write the results here")
   p.set_defaults(func=_run)
