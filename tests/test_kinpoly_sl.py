@@ -545,3 +545,24 @@ def test_sl_sweep_cli_and_bad_names(takes, tmp_path, capsys):
   assert cli.main(["sweep", CPU_CONFIG, "--grid", str(grid), "--env",
                    "kinpoly-sl"]) == 2
   assert "needs --dataset" in capsys.readouterr().err
+
+
+def test_export_lineage_names_the_chain(tmp_path):
+  """A dyna run's export.json names its --init, its UHC and, where the init
+  was itself an export, that export's own record (a continued run's chain);
+  an sl run has none."""
+  first = tmp_path / "first_export"
+  first.mkdir()
+  first_meta = {"format": 1, "stage": "dyna", "run": "/runs/cpu", "step": 450}
+  eio.atomic_write_json(str(first / "export.json"), first_meta)
+  run = tmp_path / "continued"
+  run.mkdir()
+  eio.atomic_write_json(str(run / "dyna.json"),
+                    {"sl_run": str(first), "uhc": "/assets/uhc_new",
+                     "takes": ["walk-0001"]})
+  got = sl._lineage(str(run))
+  assert got == {"init": str(first), "uhc": "/assets/uhc_new",
+                 "init_export": first_meta}
+  sl_run = tmp_path / "sl"
+  sl_run.mkdir()
+  assert sl._lineage(str(sl_run)) == {}

@@ -126,3 +126,23 @@ def test_eval_reads_a_shipped_controller_dir(setup, tmp_path):
       json.loads((tmp_path / "uhc.json").read_text()), info={})))
   with pytest.raises(ValueError, match="provenance"):
     uhc_eval.load_policy(str(tmp_path), split="train")
+
+
+def test_init_record_chains_the_warm_start(tmp_path):
+  """A warm-started run's provenance names its init.json and the exported
+  source controller's own provenance; a run from scratch has none."""
+  from egokin.io import atomic_write_json
+  from egokin.policies.uhc import init_record
+  source = tmp_path / "uhc_prev"
+  source.mkdir()
+  prev = {"iteration": 71, "run_dir": "/runs/h100"}
+  atomic_write_json(str(source / "uhc.json"),
+                    {"format": "egokin-uhc-1",
+                     "info": {"provenance": json.dumps(prev)}})
+  run = tmp_path / "run"
+  run.mkdir()
+  init = {"source": str(source), "step": 71,
+          "fields": ["params/policy", "normaliser"]}
+  atomic_write_json(str(run / "init.json"), init)
+  assert init_record(str(run)) == {**init, "source_provenance": prev}
+  assert init_record(str(tmp_path)) is None

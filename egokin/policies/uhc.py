@@ -112,9 +112,33 @@ def from_run(run_dir: str) -> UHC:
                                            env.action_size, cfg.ppo)
   info = {"run_dir": os.path.abspath(run_dir),
           "iteration": int(step), "run": cfg.to_dict()}
+  init = init_record(run_dir)
+  if init is not None:
+    info["init"] = init
   return from_train_state(types.SimpleNamespace(**fields), cfg.ppo,
                           uhc_run.make_env_config(cfg.env),
                           info={"provenance": json.dumps(info, sort_keys=True)})
+
+
+def init_record(run_dir: str) -> dict | None:
+  """A warm-started run's lineage for its controller's provenance: the
+  run's init.json (source, step, fields copied) and, where the source is an
+  exported controller, that controller's own provenance under
+  "source_provenance" (so a chain of `--init` runs stays readable). None
+  for a run trained from scratch."""
+  from egokin.train.loop import INIT_FILE  # pylint: disable=import-outside-toplevel
+  path = os.path.join(run_dir, INIT_FILE)
+  if not os.path.isfile(path):
+    return None
+  with open(path) as f:
+    record = json.load(f)
+  source_meta = os.path.join(str(record.get("source", "")), "uhc.json")
+  if os.path.isfile(source_meta):
+    with open(source_meta) as f:
+      prov = json.load(f).get("info", {}).get("provenance")
+    if prov is not None:
+      record["source_provenance"] = json.loads(prov)
+  return record
 
 
 def _flatten(tree, prefix: str) -> dict[str, np.ndarray]:

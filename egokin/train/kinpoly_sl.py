@@ -788,5 +788,28 @@ def export_kinpoly(run_dir: str, out_dir: str) -> dict:
   if os.path.isfile(eval_path):
     with open(eval_path) as f:
       meta["eval"] = json.load(f)
+  meta.update(_lineage(run_dir))
   eio.atomic_write_json(os.path.join(out_dir, EXPORT_META), meta)
   return meta
+
+
+def _lineage(run_dir: str) -> dict:
+  """What a dyna run started from, for its export.json: "init" (the path
+  of its --init, dyna.json's sl_run), "uhc" (the controller it trained
+  against) and, where the init is itself an export, "init_export" (that
+  folder's export.json, so a chain of continued runs stays readable: each
+  link names its run, step and what it came from). {} for an sl run."""
+  dyna_meta = os.path.join(run_dir, DYNA_META)
+  if not os.path.isfile(dyna_meta):
+    return {}
+  with open(dyna_meta) as f:
+    dyna = json.load(f)
+  out = {k: dyna[k] for k in ("uhc",) if k in dyna}
+  init = dyna.get("sl_run")
+  if init:
+    out["init"] = init
+    init_meta = os.path.join(init, EXPORT_META)
+    if os.path.isfile(init_meta):
+      with open(init_meta) as f:
+        out["init_export"] = json.load(f)
+  return out
