@@ -77,6 +77,37 @@ def test_resampling_60fps_gives_half_the_frames(tmp_path):
   assert video_lib.read_video(path15).shape[0] == 10
 
 
+def test_resampled_flow_is_per_output_interval():
+  """Frames of source indices [0, 1, 1, 2, 4] (a 4 px/source-frame pan) at
+  ratio 0.5 (15 -> 30 fps): a repeated frame gets the motion of its source
+  interval, a gap of two source frames is halved, all scaled to 2 px."""
+  base = _texture(seed=3)
+  src = np.array([0, 1, 1, 2, 4])
+  frames = np.stack([np.roll(base, 4 * i, axis=1) for i in src])
+  f = flow_lib.compute_flow(frames, src_index=src, ratio=0.5)
+  dx = np.median(f[:, 12:-12, 12:-12, 0].reshape(5, -1), 1)
+  np.testing.assert_allclose(dx, [2.0] * 5, atol=0.5)
+  plain = flow_lib.compute_flow(frames)  # without the indices: 0 at the repeat
+  assert abs(np.median(plain[2, 12:-12, 12:-12, 0])) < 0.5
+  with pytest.raises(ValueError, match="non-decreasing"):
+    flow_lib.compute_flow(frames, src_index=src[::-1], ratio=0.5)
+
+
+@pytest.mark.parametrize("src_fps, shift", [(24.0, 2), (60.0, 1)])
+def test_video_flow_of_other_rates_has_no_zero_frames(tmp_path, src_fps,
+                                                      shift):
+  """A pan of `shift` px per source frame read at 30 fps moves
+  shift * src_fps / 30 px per output frame, in every frame (a 24 fps video's
+  repeated frames used to give zero flow every fifth frame)."""
+  path = tmp_path / f"pan{int(src_fps)}.mp4"
+  _write_video(path, 24, src_fps, size=64, shift=shift)
+  cfg = flow_lib.FlowConfig(width=64, height=64)
+  f = flow_lib.video_flow(path, cfg)
+  assert f.shape[0] == len(video_lib.read_video(path, 64))
+  dx = np.median(f[1:, 8:-8, 8:-8, 0].reshape(f.shape[0] - 1, -1), 1)
+  np.testing.assert_allclose(dx, shift * src_fps / 30.0, atol=0.4)
+
+
 def test_video_flows_are_cached_by_file_and_settings(tmp_path):
   path = tmp_path / "take.mp4"
   _write_video(path, 6, 30.0, size=48, shift=2)

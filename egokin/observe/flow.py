@@ -7,7 +7,9 @@ x + dx). There are only T-1 such flows; flow[0] repeats flow[1] so that the
 array aligns with the frames (a single frame gives zeros).
 
 `video_flows(paths, config, cache_dir)` reads each video (`egokin.observe.
-video.read_video`, resized and resampled to 30 fps), computes its flow with a
+video.read_video_indexed`, resized and resampled to 30 fps; the flow of a
+video of another rate is the displacement over one 30 fps interval, also
+where resampling repeats a frame: `compute_flow`), computes its flow with a
 tqdm progress bar over takes and caches it as an .npz (float16 by default)
 named by a hash of the video's absolute path, mtime and size and of the flow
 settings, so that a changed video or setting is recomputed.
@@ -33,7 +35,7 @@ METHODS = ("dis", "farneback")
 DIS_PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
                "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
                "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
-_CACHE_VERSION = 1
+_CACHE_VERSION = 2  # 2: resampled videos' flow per output interval
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,13 +81,23 @@ def _pair_flow_fn(config: FlowConfig):
 
 
 def compute_flow(frames: np.ndarray | Sequence[np.ndarray],
-                 config: FlowConfig = FlowConfig()) -> np.ndarray:
+                 config: FlowConfig = FlowConfig(),
+                 src_index: np.ndarray | None = None,
+                 ratio: float = 1.0) -> np.ndarray:
   """Flow between consecutive frames.
 
   Args:
     frames: (T, H, W, 3) uint8 RGB or (T, H, W) uint8 gray, at the size and
       rate wanted (no resizing is done here).
     config: method and preset (size, fps and dtype are not used here).
+    src_index, ratio: for frames resampled from another rate
+      (`egokin.observe.video.read_video_indexed`): the source frame of each
+      frame (T,) and source fps / output fps. Each flow is then the
+      displacement over one output interval: the flow between the two
+      frames' sources scaled by ratio / (their source-index gap), and where
+      resampling repeated a frame (gap 0, upsampling), the flow of the
+      source interval ending there (else the one starting there) scaled by
+      ratio, rather than the zero flow of a frame with itself.
 
   Returns:
     (T, H, W, 2) float32 pixel displacements; flow[t] is frame t-1 -> t for
@@ -98,9 +110,42 @@ def compute_flow(frames: np.ndarray | Sequence[np.ndarray],
   if len(gray) == 1:
     return np.zeros((1, h, w, 2), np.float32)
   fn = _pair_flow_fn(config)
-  flows = [fn(a, b) for a, b in zip(gray[:-1], gray[1:])]
+  if src_index is None:
+    flows = [fn(a, b) for a, b in zip(gray[:-1], gray[1:])]
+  else:
+    flows = _resampled_flows(gray, np.asarray(src_index), float(ratio), fn)
   flows.insert(0, flows[0])
   return np.stack(flows, 0).astype(np.float32)
+
+
+def _resampled_flows(gray, src, ratio, fn):
+  """`compute_flow`'s flows 1..T-1 of frames resampled from source frames
+  `src` (non-decreasing) at source fps / output fps = `ratio`."""
+  if src.shape != (len(gray),) or np.any(np.diff(src) < 0):
+    raise ValueError(f"compute_flow: src_index must be ({len(gray)},) "
+                     f"non-decreasing source frame indices, got {src}")
+  first = {}  # source index -> its first output frame
+  for k, i in enumerate(src):
+    first.setdefault(int(i), k)
+  raw = {}  # (source a, source b) -> raw flow between them
+
+  def pair(a, b):
+    if (a, b) not in raw:
+      raw[(a, b)] = fn(gray[first[a]], gray[first[b]])
+    return raw[(a, b)]
+
+  flows = []
+  for k in range(1, len(gray)):
+    a, b = int(src[k - 1]), int(src[k])
+    if b > a:
+      flows.append(pair(a, b) * (ratio / (b - a)))
+    elif b - 1 in first:
+      flows.append(pair(b - 1, b) * ratio)
+    elif b + 1 in first:
+      flows.append(pair(b, b + 1) * ratio)
+    else:  # one source frame repeated: no motion to measure
+      flows.append(np.zeros(gray[0].shape + (2,), np.float32))
+  return flows
 
 
 def cache_key(path: str | os.PathLike, config: FlowConfig) -> str:
@@ -139,9 +184,9 @@ def video_flow(path: str | os.PathLike, config: FlowConfig = FlowConfig(),
         return z["flow"].astype(np.float32)
     except (OSError, ValueError, KeyError):
       pass  # unreadable cache entry: recompute and overwrite it
-  frames = video_lib.read_video(path, (config.width, config.height),
-                                config.fps)
-  flow = compute_flow(frames, config)
+  frames, src_index, src_fps = video_lib.read_video_indexed(
+      path, (config.width, config.height), config.fps)
+  flow = compute_flow(frames, config, src_index, src_fps / config.fps)
   if cached is not None:
     os.makedirs(cache_dir, exist_ok=True)
     atomic_save_npz(cached, flow=flow.astype(config.dtype),

@@ -95,6 +95,17 @@ def iter_video(path: str | os.PathLike,
     ValueError: the file cannot be decoded, holds no frame, or has no frame
       rate and `src_fps` is not given.
   """
+  for _, frame in iter_video_indexed(path, size, fps, src_fps)[1]:
+    yield frame
+
+
+def iter_video_indexed(path: str | os.PathLike,
+                       size: int | tuple[int, int] | None = None,
+                       fps: float = FPS, src_fps: float | None = None):
+  """(source rate, iterator of (source index, frame)): `iter_video` that
+  also says which source frame each output frame is, for consumers that
+  must know the time between frames (optical flow of a resampled video).
+  The file is opened (and its rate checked) before this returns."""
   if fps <= 0:
     raise ValueError(f"fps must be positive, got {fps}")
   wh = _as_size(size)
@@ -104,27 +115,35 @@ def iter_video(path: str | os.PathLike,
     if not np.isfinite(rate) or rate <= 0:
       raise ValueError(f"{name}: the video does not state its frame rate; "
                        "pass src_fps")
+  except Exception:
+    cap.release()
+    raise
+
+  def frames():
     ratio = rate / fps
     k, i = 0, 0  # next output frame, current source frame
-    while True:
-      ok, frame = cap.read()
-      if not ok:
-        break
-      out = None
-      # Emit every output frame whose nearest source frame is i (ties go to
-      # the earlier frame; module doc for the count).
-      while int(np.ceil(k * ratio - 0.5 - 1e-9)) == i:
-        if out is None:
-          if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
-            frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)
-          out = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-        yield out
-        k += 1
-      i += 1
-    if i == 0:
-      raise ValueError(f"{name}: the video holds no decodable frame")
-  finally:
-    cap.release()
+    try:
+      while True:
+        ok, frame = cap.read()
+        if not ok:
+          break
+        out = None
+        # Emit every output frame whose nearest source frame is i (ties go
+        # to the earlier frame; module doc for the count).
+        while int(np.ceil(k * ratio - 0.5 - 1e-9)) == i:
+          if out is None:
+            if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
+              frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)
+            out = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+          yield i, out
+          k += 1
+        i += 1
+      if i == 0:
+        raise ValueError(f"{name}: the video holds no decodable frame")
+    finally:
+      cap.release()
+
+  return rate, frames()
 
 
 def read_video(path: str | os.PathLike,
@@ -132,8 +151,18 @@ def read_video(path: str | os.PathLike,
                fps: float = FPS,
                src_fps: float | None = None) -> np.ndarray:
   """A whole video as (T, H, W, 3) uint8 RGB at `fps`; see `iter_video`."""
-  frames = list(iter_video(path, size, fps, src_fps))
-  return np.stack(frames, 0)
+  return read_video_indexed(path, size, fps, src_fps)[0]
+
+
+def read_video_indexed(path: str | os.PathLike,
+                       size: int | tuple[int, int] | None = None,
+                       fps: float = FPS, src_fps: float | None = None):
+  """(frames (T, H, W, 3) uint8 RGB at `fps`, source index of each (T,),
+  source frame rate); see `iter_video_indexed`."""
+  rate, it = iter_video_indexed(path, size, fps, src_fps)
+  pairs = list(it)
+  return (np.stack([f for _, f in pairs], 0),
+          np.array([i for i, _ in pairs], np.int64), rate)
 
 
 def video_info(path: str | os.PathLike) -> VideoInfo:
