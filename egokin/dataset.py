@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 import tqdm
 
+from egokin import config_json
 from egokin import io as eio
 from egokin import rotations as rot
 from egokin.motion import authors
@@ -89,6 +90,10 @@ class DatasetConfig:
   kinds: tuple[str, ...] | None = None
   flow_method: str = "dis"  # observe.flow method
   flow_preset: str = "medium"  # DIS preset
+  # "key=value" overrides of the presets' fields (`CameraErrorConfig`,
+  # `ObjectNoiseConfig`), e.g. ("pos_drift=0.02",) or ("dropout=0.2",).
+  camera_error: tuple[str, ...] = ()
+  object_error: tuple[str, ...] = ()
 
   def __post_init__(self):
     if self.size <= 0:
@@ -102,11 +107,23 @@ class DatasetConfig:
       raise ValueError(f"DatasetConfig.kinds must be non-empty name "
                        f"prefixes, got {self.kinds!r}")
     render.palette(self.domain)
-    camera_lib.camera_error_preset(self.camera_noise)
     if self.object_noise not in objects_lib.OBJECT_NOISE_PRESETS:
       raise ValueError(
           f"unknown object noise preset {self.object_noise!r}: expected one "
           f"of {sorted(objects_lib.OBJECT_NOISE_PRESETS)}")
+    self.camera_error_config()  # unknown presets, keys and values fail here
+    self.object_error_config()
+
+  def camera_error_config(self) -> camera_lib.CameraErrorConfig:
+    """The camera track's error model: the preset with `camera_error`."""
+    return config_json.replace_from_strings(
+        camera_lib.camera_error_preset(self.camera_noise), self.camera_error)
+
+  def object_error_config(self) -> objects_lib.ObjectNoiseConfig:
+    """The object poses' error model: the preset with `object_error`."""
+    return config_json.replace_from_strings(
+        objects_lib.OBJECT_NOISE_PRESETS[self.object_noise],
+        self.object_error)
 
   def flow_config(self) -> flow_lib.FlowConfig:
     return flow_lib.FlowConfig(method=self.flow_method,
@@ -198,14 +215,14 @@ def make_take(arrays: Mapping[str, np.ndarray], action_id: int,
   n = arrays["qpos"].shape[0]
   head = np.asarray(arrays["head_pose"], np.float64)
   cam = camera_lib.estimate_head_pose(
-      head, camera_lib.camera_error_preset(config.camera_noise), seed)
+      head, config.camera_error_config(), seed)
   one_hot = np.zeros((n, len(authors.ACTIONS)), np.float32)
   if action_id != _NO_ACTION:
     one_hot[:, action_id] = 1.0
   if obj_class >= 0:
     gt = np.asarray(arrays["obj_pose"], np.float64)
     est, _ = objects_lib.estimate_object_pose(
-        gt, objects_lib.OBJECT_NOISE_PRESETS[config.object_noise], seed + 1)
+        gt, config.object_error_config(), seed + 1)
     rel = relative_pose(cam, est)
   else:
     gt = est = rel = np.zeros((n, 7))
@@ -288,6 +305,10 @@ def build_dataset(lib, out_dir: str, config: DatasetConfig = DatasetConfig(),
                                 fps=FPS)
   settings = dataclasses.asdict(config)
   settings["flow"] = dataclasses.asdict(flow_config)
+  settings["camera_error_model"] = dataclasses.asdict(
+      config.camera_error_config())
+  settings["object_error_model"] = dataclasses.asdict(
+      config.object_error_config())
   write_manifest(out_dir, {
       "version": MANIFEST_VERSION,
       "motions": None if motions_path is None else os.path.abspath(
@@ -302,7 +323,7 @@ def write_camera_csv(camera_dir: str, name: str, cam_pose: np.ndarray,
   """A take's camera track as CAMERA_DIR/<name>.csv, or None under the
   "disabled" preset (the no-camera ablation: its all-zero poses are no
   trajectory, and the CSV reader rightly refuses zero quaternions)."""
-  if camera_lib.camera_error_preset(config.camera_noise).disabled:
+  if config.camera_error_config().disabled:
     return None
   path = os.path.join(camera_dir, render.safe_filename(name) + ".csv")
   camera_lib.write_trajectory(path, cam_pose)

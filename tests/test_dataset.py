@@ -178,3 +178,29 @@ def test_kinds_subset_is_the_whole_librarys_take(tiny_dataset, tmp_path):
                           progress=False)
   with pytest.raises(ValueError, match="kinds"):
     dataset.DatasetConfig(kinds=())
+
+
+def test_error_model_presets_and_overrides_reach_the_cli():
+  """Every camera / object preset (the no-camera ablation's "disabled"
+  too) and field overrides are reachable from `egokin synth dataset`; bad
+  keys and values name the field."""
+  from egokin import cli
+  from egokin.dataset import DatasetConfig
+  args = cli.build_parser().parse_args(
+      ["synth", "dataset", "--motions", "m.npz", "--out", "d",
+       "--camera-noise", "disabled", "--object-noise", "detector_strong",
+       "--object-error", "dropout=0.4", "--camera-error", "pos_noise=0.0"])
+  cfg = DatasetConfig(camera_noise=args.camera_noise,
+                      object_noise=args.object_noise,
+                      camera_error=tuple(args.camera_error),
+                      object_error=tuple(args.object_error))
+  assert cfg.camera_error_config().disabled
+  obj = cfg.object_error_config()
+  assert (obj.dropout, obj.pos_std) == (0.4, 0.08)  # override, preset
+  vio = DatasetConfig(camera_error=("pos_drift=0.05", "yaw_drift=0"))
+  got = vio.camera_error_config()
+  assert (got.pos_drift, got.yaw_drift, got.pos_noise) == (0.05, 0.0, 0.003)
+  with pytest.raises(ValueError, match="unknown ObjectNoiseConfig key"):
+    DatasetConfig(object_error=("drop=0.1",))
+  with pytest.raises(ValueError, match="pos_drift must be finite and >= 0"):
+    DatasetConfig(camera_error=("pos_drift=-1",))
