@@ -4,6 +4,7 @@ Uses the tiny dataset of test_dataset.py (skipped without GL)."""
 
 import argparse
 import dataclasses
+import json
 import os
 
 import jax
@@ -256,6 +257,31 @@ def test_train_writes_checkpoints_and_eval(trained_run):
   assert ev["takes"] == ["crouch-02"]
   saved = train_lib.load_config(os.path.join(out, "config.json"))
   assert saved.flow_width == 32 and saved.flow_method == "dis"
+
+
+def test_eval_features_reproduces_the_runs_eval(trained_run, tiny_dataset,
+                                                tmp_path, capsys):
+  """`egokin eval features` on the run's own test split gives the numbers
+  its training wrote to eval.json (same checkpoint, statistics, baselines)."""
+  from egokin import cli
+  out, ev = trained_run
+  got = train_lib.evaluate_checkpoint(out, tiny_dataset, progress=False)
+  assert got["step"] == ev["step"] and got["takes"] == ev["takes"]
+  assert got["frames"] == ev["frames"]
+  for k in ("cnn",) + train_lib.BASELINES:
+    for unit in ("linear", "angular", "standardized"):
+      assert got[k][unit] == pytest.approx(ev[k][unit], rel=1e-5), (k, unit)
+  js = str(tmp_path / "ev.json")
+  assert cli.main(["eval", "features", "--checkpoint", out, "--data",
+                   tiny_dataset, "--quiet", "--json", js]) == 0
+  printed = capsys.readouterr().out
+  assert "constant_velocity" in printed and "cnn" in printed
+  with open(js) as f:
+    assert json.load(f)["cnn"]["standardized"] == pytest.approx(
+        ev["cnn"]["standardized"], rel=1e-5)
+  assert cli.main(["eval", "features", "--checkpoint",
+                   str(tmp_path / "none"), "--data", tiny_dataset]) == 2
+  assert "no such checkpoint directory" in capsys.readouterr().err
 
 
 def test_resume_continues_from_saved_step(trained_run, tiny_dataset,

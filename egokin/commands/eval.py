@@ -1,5 +1,7 @@
 """`egokin eval uhc`: success rate and pose errors of a trained controller;
-`egokin eval kinpoly`: a kinematic policy's held-out rollout errors."""
+`egokin eval kinpoly`: a kinematic policy's held-out rollout errors;
+`egokin eval features`: a flow-feature encoder's head-velocity error against
+the baselines (constant velocity, the camera track's, ...)."""
 
 from __future__ import annotations
 
@@ -52,6 +54,29 @@ def _eval_kinpoly(args) -> int:
   return 0
 
 
+def _eval_features(args) -> int:
+  from egokin.features import train as features_train
+  from egokin.io import atomic_write_json
+  try:
+    result = features_train.evaluate_checkpoint(
+        args.checkpoint, args.data, args.split, progress=not args.quiet)
+  except (FileNotFoundError, ValueError) as e:
+    print(f"egokin eval features: error: {e}", file=sys.stderr)
+    return 2
+  print(f"# feature encoder {result['checkpoint']} (step {result['step']}) "
+        f"on {result['data']}, split {args.split}: {len(result['takes'])} "
+        f"takes, {result['frames']} frames; head-velocity RMSE")
+  print(f"{'predictor':<26} {'linear m/s':>10} {'angular rad/s':>13} "
+        f"{'standardized':>12}")
+  for name, r in result.items():
+    if isinstance(r, dict) and "standardized" in r:
+      print(f"{name:<26} {r['linear']:>10.4f} {r['angular']:>13.4f} "
+            f"{r['standardized']:>12.4f}")
+  if args.json:
+    atomic_write_json(args.json, result)
+  return 0
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("eval", help="evaluate a trained stage")
   sub = p.add_subparsers(dest="eval_command", metavar="STAGE")
@@ -76,3 +101,14 @@ def register(subparsers) -> None:
                  help="frames per take (default the run's eval_length)")
   k.add_argument("--json", help="write the results here")
   k.set_defaults(func=_eval_kinpoly)
+  f = sub.add_parser("features", help="a feature encoder's head-velocity "
+                                      "error against the baselines")
+  f.add_argument("--checkpoint", default=None,
+                 help="`egokin train features` run or export (default: "
+                 "assets/features)")
+  f.add_argument("--data", required=True,
+                 help="dataset directory (`egokin synth dataset`)")
+  f.add_argument("--split", default="test", choices=["test", "train", "all"])
+  f.add_argument("--quiet", action="store_true", help="no progress bars")
+  f.add_argument("--json", help="write the results here")
+  f.set_defaults(func=_eval_features)

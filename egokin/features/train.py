@@ -677,6 +677,49 @@ def evaluate(predict_fn, params, stats: Stats, data: FlowData,
   return out
 
 
+def evaluate_checkpoint(checkpoint: str, data_dir: str, split: str = "test",
+                        progress: bool = True) -> dict[str, Any]:
+  """`evaluate` of any feature checkpoint (a run or an export) on any
+  dataset's split: the numbers `train` writes to eval.json at its end, for
+  a trained encoder without retraining it (`egokin eval features`). The
+  checkpoint's own statistics standardize; the camera-track linear
+  baseline is fitted on the dataset's train split, as in `train`, when it
+  has one.
+
+  Raises:
+    FileNotFoundError: no such checkpoint or dataset.
+    ValueError: the dataset's flow settings differ from the encoder's, or
+      the split holds no take.
+  """
+  from egokin.features import extract  # pylint: disable=import-outside-toplevel
+  enc = extract.load_encoder(checkpoint)
+  config = enc.config
+  ds, manifest = dataset_lib.load_dataset(data_dir)
+  fc = manifest.flow_config()
+  if fc is not None and fc != config.flow_config():
+    raise ValueError(f"{data_dir}: flow settings {fc} differ from the "
+                     f"encoder's ({enc.path}: {config.flow_config()})")
+  names = {"test": ds.test, "train": ds.train,
+           "all": list(ds.takes)}[split]
+  if not names:
+    raise ValueError(f"{data_dir}: no {split} takes")
+  data = load_split(ds, manifest, names, config.flow_stack, progress)
+  require_camera(data, config.camera_window, f"{data_dir} ({split} split)")
+  camera_filter = None
+  if ds.train:
+    train_data = load_split(ds, manifest, ds.train, config.flow_stack,
+                            progress)
+    camera_filter = fit_camera_filter(
+        train_data, config.camera_window or CAMERA_FILTER_WINDOW,
+        config.camera_lookahead if config.camera_window else 0)
+  ev = evaluate(enc.predict_fn, enc.params, enc.stats, data,
+                config.infer_batch, config.camera_window, camera_filter,
+                config.camera_lookahead)
+  ev.update(checkpoint=os.path.abspath(enc.path), step=enc.step,
+            data=os.path.abspath(data_dir), split=split)
+  return ev
+
+
 # ----------------------------------------------------------------------------
 # Checkpoints.
 
