@@ -77,6 +77,13 @@ def _eval_features(args) -> int:
   return 0
 
 
+def _data_split_json(p, data_help: str) -> None:
+  """--data (required), --split test|train|all and --json of an eval."""
+  p.add_argument("--data", required=True, help=data_help)
+  p.add_argument("--split", default="test", choices=["test", "train", "all"])
+  p.add_argument("--json", help="write the results here")
+
+
 def register(subparsers) -> None:
   p = subparsers.add_parser("eval", help="evaluate a trained stage")
   sub = p.add_subparsers(dest="eval_command", metavar="STAGE")
@@ -94,21 +101,15 @@ def register(subparsers) -> None:
   k.add_argument("--checkpoint", required=True,
                  help="sl or dyna run, or an `egokin export kinpoly` "
                  "directory (e.g. assets/kinpoly/sl)")
-  k.add_argument("--data", required=True,
-                 help="dataset directory or authors' pickle")
-  k.add_argument("--split", default="test", choices=["test", "train", "all"])
+  _data_split_json(k, "dataset directory or authors' pickle")
   k.add_argument("--length", type=int, default=None,
                  help="frames per take (default the run's eval_length)")
-  k.add_argument("--json", help="write the results here")
   k.set_defaults(func=_eval_kinpoly)
   f = sub.add_parser("features", help="a feature encoder's head-velocity "
                                       "error against the baselines")
   f.add_argument("--checkpoint", default=None,
                  help="`egokin train features` run or export (default: "
                  "assets/features)")
-  f.add_argument("--data", required=True,
-                 help="dataset directory (`egokin synth dataset`)")
-  f.add_argument("--split", default="test", choices=["test", "train", "all"])
+  _data_split_json(f, "dataset directory (`egokin synth dataset`)")
   f.add_argument("--quiet", action="store_true", help="no progress bars")
-  f.add_argument("--json", help="write the results here")
   f.set_defaults(func=_eval_features)
