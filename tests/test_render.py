@@ -115,17 +115,23 @@ def test_synth_video_writes_decodable_mp4s(gl, rest_qpos, tmp_path):
                              box[4, :3], atol=1e-6)
 
 
-def _red_box_scene(root_xy, box_xyz):
-  """A clutter-free mocap room enclosing the root and a bright red box."""
+def _red_ball_scene(root_xy, centre, radius=0.15):
+  """A clutter-free mocap room enclosing the root and a bright red ball.
+
+  A ball, not a box: the centroid of a ball's silhouette is the projection of
+  its centre to well under a pixel, while a box's shifts outward off-axis
+  (about 1.6 px at 96 px for a 0.5 m box 0.5 rad off-axis) as its near face
+  looms larger.
+  """
   xml = render.visual_scene_xml(
       seed=0, domain="mocap",
-      keep_out_xy=np.array([root_xy, box_xyz[:2]]),
+      keep_out_xy=np.array([root_xy, centre[:2]]),
       room=render.RoomConfig(n_clutter=0))
   root = ET.fromstring(xml)
   ET.SubElement(root.find("asset"), "material", name="red", rgba="1 0 0 1",
                 emission="1")
-  ET.SubElement(root.find("worldbody"), "geom", name="red", type="box",
-                size="0.25 0.25 0.25", pos=" ".join(map(str, box_xyz)),
+  ET.SubElement(root.find("worldbody"), "geom", name="red", type="sphere",
+                size=str(radius), pos=" ".join(map(str, centre)),
                 material="red", contype="0", conaffinity="0")
   return render.compile_scene(ET.tostring(root, encoding="unicode"))
 
@@ -135,7 +141,45 @@ def _red_mask(img):
   return (img[..., 0] > 150) & (img[..., 1] < 80) & (img[..., 2] < 80)
 
 
+def _centroid(mask):
+  """Mask centroid in pixels, (x right, y down); pixel i spans [i, i + 1]."""
+  ys, xs = np.nonzero(mask)
+  return np.array([xs.mean(), ys.mean()]) + 0.5
+
+
+def _ego_projection(scene, qpos, point, size):
+  """Where world `point` must appear in the size x size egocentric image.
+
+  Independent of the renderer: MuJoCo's mj_forward gives the head camera's
+  pose (cam_xpos, cam_xmat: columns are the camera's x, y, z axes in world;
+  it looks along -z with y up), then a pinhole of focal length
+  (size / 2) / tan(fovy / 2) px. Returns the pixel (x right, y down, pixel i
+  spans [i, i + 1]) and the depth along the view direction (< 0: behind).
+  """
+  import mujoco
+  m = scene.model
+  d = mujoco.MjData(m)
+  d.qpos[:len(qpos)] = qpos
+  mujoco.mj_forward(m, d)
+  cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA,
+                          humanoid.HEAD_CAMERA_NAME)
+  assert m.cam_fovy[cam] == pytest.approx(humanoid.HEAD_CAMERA_FOVY)
+  p = d.cam_xmat[cam].reshape(3, 3).T @ (point - d.cam_xpos[cam])
+  depth = -p[2]
+  f = 0.5 * size / np.tan(0.5 * np.radians(m.cam_fovy[cam]))
+  return np.array([0.5 * size + f * p[0] / depth,
+                   0.5 * size - f * p[1] / depth]), depth
+
+
+def _yaw_quat(angle):
+  return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
 def test_camera_looks_where_the_head_faces(gl, rest_qpos, humanoid_scene):
+  """The rendered ball's centroid lies within 2 px of its pinhole projection
+  through the head camera (from mj_forward, not the renderer) at rest, with
+  the root turned, and with the neck turned and nodded, and it moves the way
+  the head turns."""
   import mujoco
   from egokin.model import smpl_constants as C
   from egokin import rotations as rot
@@ -144,24 +188,43 @@ def test_camera_looks_where_the_head_faces(gl, rest_qpos, humanoid_scene):
   d.qpos[:] = m.qpos0
   mujoco.mj_kinematics(m, d)
   head = d.xpos[humanoid_scene.ids.body[C.HEAD_ID]].copy()
-  forward = np.asarray(rot.FORWARD)  # rest pose: root heading 0
-  box = head + 2.0 * forward
-  scene = _red_box_scene(rest_qpos[:2], box)
-  size = 64
-  ahead = render.Take("ahead", rest_qpos[None])
-  ego, _ = render.render_take(scene, ahead, size, size)
-  red = _red_mask(ego[0])
-  assert red.sum() > 20
-  ys, xs = np.nonzero(red)
-  # The camera is pitched down 15 deg, so the box sits a little above the
-  # centre; "near" = within a quarter of the image.
-  assert abs(xs.mean() - size / 2) < size / 4
-  assert abs(ys.mean() - size / 2) < size / 4
-  behind = rest_qpos.copy()
-  behind[3:7] = [0.0, 0.0, 0.0, 1.0]  # root turned 180 deg about z
-  ego, _ = render.render_take(scene, render.Take("behind", behind[None]),
-                              size, size)
-  assert _red_mask(ego[0]).sum() == 0
+  ball = head + 2.0 * np.asarray(rot.FORWARD)  # 2 m ahead at head height
+  scene = _red_ball_scene(rest_qpos[:2], ball)
+  adr = lambda joint: scene.model.jnt_qposadr[mujoco.mj_name2id(
+      scene.model, mujoco.mjtObj.mjOBJ_JOINT, joint)]
+  poses = {"rest": rest_qpos.copy()}
+  for name, (i, value) in {
+      "root_right": (slice(3, 7), _yaw_quat(-0.4)),  # heading -0.4 rad
+      "neck_left": (adr("Neck_z"), 0.55),  # head turned 0.55 rad to its left
+      "neck_down": (adr("Neck_x"), 0.3),  # head nodded 0.3 rad down
+      "behind": (slice(3, 7), _yaw_quat(np.pi))}.items():
+    poses[name] = rest_qpos.copy()
+    poses[name][i] = value
+  size = 96
+  ego, _ = render.render_take(
+      scene, render.Take("t", np.stack(list(poses.values()))), size, size)
+  got, want = {}, {}
+  for (name, q), img in zip(poses.items(), ego):
+    want[name], depth = _ego_projection(scene, q, ball, size)
+    mask = _red_mask(img)
+    if name == "behind":
+      assert depth < 0 and mask.sum() == 0
+      continue
+    assert depth > 1.0 and mask.sum() > 30, (name, depth, mask.sum())
+    got[name] = _centroid(mask)
+    assert np.abs(got[name] - want[name]).max() < 2.0, (
+        name, got[name], want[name])
+  for pos in (got, want):
+    rest = pos["rest"]
+    # Ahead, and above the centre: the camera is pitched down 15 deg.
+    assert abs(rest[0] - size / 2) < 1.0 and rest[1] < size / 2 - 5, pos
+    # Image right is the wearer's right (world -x at heading 0): turning to
+    # the right moves what is ahead left in the image, turning left moves it
+    # right; nodding down moves it up.
+    du = {k: v - rest for k, v in pos.items()}
+    assert du["root_right"][0] < -10 and abs(du["root_right"][1]) < 2, pos
+    assert du["neck_left"][0] > 10 and abs(du["neck_left"][1]) < 2, pos
+    assert du["neck_down"][1] < -10 and abs(du["neck_down"][0]) < 2, pos
 
 
 def test_head_geom_hidden_only_in_the_egocentric_view(gl, rest_qpos):
@@ -194,29 +257,80 @@ def test_scenes_vary_with_seed_and_domain(rest_qpos):
     render.visual_scene_xml(domain="mars")
 
 
-def test_rendered_sideways_translation_flow_sign(gl, rest_qpos):
-  """Moving the wearer by +x world moves the scene right in the image.
+def _poster_scene(tmp_path):
+  """A textured room with, 2 m ahead of the wearer (world y = -2, facing
+  +y), a 5 x 4 m wall of smooth random texture (aperiodic, so flow has no
+  period to alias to, unlike a checker)."""
+  textured = render.Palette(
+      "test", ("checker",), ("checker",), (0.0, 1.0), (0.3, 0.8), (0.2, 1.0),
+      (0, 0), (2, 2), (0.5, 0.5), 0.0, 1.0)
+  rng = np.random.default_rng(0)
+  noise = cv2.GaussianBlur(rng.uniform(0, 255, (256, 256)).astype(np.float32),
+                           (0, 0), 2.0)
+  noise = ((noise - noise.min()) / np.ptp(noise) * 255).astype(np.uint8)
+  png = tmp_path / "poster.png"
+  cv2.imwrite(str(png), np.repeat(noise[..., None], 3, -1))
+  root = ET.fromstring(render.visual_scene_xml(
+      seed=2, domain=textured, keep_out_xy=np.zeros((1, 2))))
+  ET.SubElement(root.find("asset"), "texture", name="poster", type="2d",
+                file=str(png))
+  ET.SubElement(root.find("asset"), "material", name="poster",
+                texture="poster", emission="0.5")
+  ET.SubElement(root.find("worldbody"), "geom", name="poster", type="plane",
+                size="2.5 2 0.1", pos="0 -2 1.5", zaxis="0 1 0",
+                material="poster", contype="0", conaffinity="0")
+  return render.compile_scene(ET.tostring(root, encoding="unicode"))
+
+
+@pytest.mark.parametrize("move", ["+x", "-x", "forward"])
+def test_rendered_translation_flow_direction(gl, rest_qpos, tmp_path, move):
+  """Flow of a rendered camera step: sideways translation, uniform flow of
+  the step's sign; forward, flow expanding from the image centre.
 
   The egocentric camera's x axis (image right) is world -x at the default
   heading (humanoid.HEAD_CAMERA xyaxes = (-1, 0, 0, ...), facing -y). A
   camera step of +x world is a step of -x in camera axes, so static points
-  shift by +x in camera axes: image flow dx > 0, dy ~ 0.
+  shift by +x in camera axes: image flow dx > 0, dy ~ 0 (and -x: dx < 0).
+  "forward" steps 0.15 m along the camera's view axis (-z of cam_xmat, so
+  pitched down 15 deg) toward the wall ~1.9 m away: the focus of expansion is
+  the image centre and points flow away from it (~8% expansion, ~2 px at a
+  quarter of the image from the centre).
   """
+  import mujoco
   assert humanoid._camera_xyaxes(15.0).split()[:3] == ["-1", "0", "0"]
-  textured = render.Palette(
-      "test", ("checker",), ("checker",), (0.0, 1.0), (0.3, 0.8), (0.2, 1.0),
-      (0, 0), (2, 2), (0.5, 0.5), 0.0, 1.0)
+  scene = _poster_scene(tmp_path)
   qpos = np.stack([rest_qpos, rest_qpos])
-  qpos[1, 0] += 0.15
-  scene = render.build_take_scene(render.Take("t", qpos), seed=2,
-                                  domain=textured)
+  if move == "forward":
+    d = mujoco.MjData(scene.model)
+    d.qpos[:76] = rest_qpos
+    mujoco.mj_forward(scene.model, d)
+    cam = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA,
+                            humanoid.HEAD_CAMERA_NAME)
+    view = -d.cam_xmat[cam].reshape(3, 3)[:, 2]
+    assert view[1] < -0.9 and view[2] < 0  # ahead (-y), a little down
+    qpos[1, :3] += 0.15 * view
+  else:
+    qpos[1, 0] += 0.15 if move == "+x" else -0.15
   size = 96
+  h = size // 2
   ego, _ = render.render_take(scene, render.Take("t", qpos), size, size)
   for method in ("dis", "farneback"):
     f = flow_lib.compute_flow(ego, flow_lib.FlowConfig(method=method))[1]
-    dx, dy = np.median(f[..., 0]), np.median(f[..., 1])
-    assert dx > 0.5, (method, dx, dy)
-    assert abs(dy) < 0.5 * dx, (method, dx, dy)
+    med = lambda a: float(np.median(a))
+    got = dict(dx=med(f[..., 0]), dy=med(f[..., 1]),
+               left_dx=med(f[:, :h, 0]), right_dx=med(f[:, h:, 0]),
+               top_dy=med(f[:h, :, 1]), bottom_dy=med(f[h:, :, 1]))
+    why = (method, move, got)
+    if move == "forward":
+      assert got["left_dx"] < -1.0 and got["right_dx"] > 1.0, why
+      assert got["top_dy"] < -1.0 and got["bottom_dy"] > 1.0, why
+      assert abs(got["dx"]) < 0.5 and abs(got["dy"]) < 0.5, why
+    else:
+      sign = 1.0 if move == "+x" else -1.0
+      # ~48 px * 0.15 m / 1.9 m = 3.8 px, the same sign in both halves.
+      for k in ("dx", "left_dx", "right_dx"):
+        assert sign * got[k] > 2.0, why
+      assert abs(got["dy"]) < 0.25 * abs(got["dx"]), why
 
 
 def test_missing_gl_library_gives_a_clear_error(monkeypatch):
