@@ -10,6 +10,8 @@ import os
 import numpy as np
 import pytest
 
+from conftest import require_gl
+
 from egokin import dataset
 from egokin.motion import authors
 
@@ -43,11 +45,7 @@ def build_tiny_dataset(root: str) -> str:
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
-  from egokin.observe import render
-  try:
-    render.select_gl_backend()
-  except render.RenderBackendError as e:
-    pytest.skip(f"no headless GL backend: {e}")
+  require_gl()
   return build_tiny_dataset(str(tmp_path_factory.getbasetemp()))
 
 

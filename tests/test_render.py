@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import require_gl
+
 from egokin.model import humanoid
 from egokin.observe import flow as flow_lib
 from egokin.observe import render
@@ -17,10 +19,7 @@ from egokin.observe import render
 
 @pytest.fixture(scope="module")
 def gl():
-  try:
-    return render.select_gl_backend()
-  except render.RenderBackendError as e:
-    pytest.skip(f"no headless GL backend: {e}")
+  return require_gl()
 
 
 @pytest.fixture(scope="module")
@@ -344,3 +343,15 @@ def test_missing_gl_library_gives_a_clear_error(monkeypatch):
   finally:
     monkeypatch.undo()
     render.select_gl_backend.cache_clear()
+
+
+def test_require_gl_fails_in_ci_and_skips_elsewhere(monkeypatch):
+  def no_backend():
+    raise render.RenderBackendError("none here")
+  monkeypatch.setattr(render, "select_gl_backend", no_backend)
+  monkeypatch.setenv("EGOKIN_REQUIRE_GL", "1")
+  with pytest.raises(pytest.fail.Exception, match="none here"):
+    require_gl()
+  monkeypatch.delenv("EGOKIN_REQUIRE_GL")
+  with pytest.raises(pytest.skip.Exception, match="none here"):
+    require_gl()

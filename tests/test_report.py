@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import require_gl
+
 from egokin import cli, evaluation
 from egokin.observe import render
 from egokin.observe import video as video_lib
@@ -25,10 +27,7 @@ FRAMES = 12
 
 def _require_gl() -> None:
   """Skips the test without a headless GL backend (EGL / OSMesa)."""
-  try:
-    render.select_gl_backend()
-  except render.RenderBackendError as e:
-    pytest.skip(f"no headless GL backend: {e}")
+  require_gl()
 
 
 def _clips():

@@ -10,6 +10,8 @@ import os
 import numpy as np
 import pytest
 
+from conftest import require_gl
+
 from egokin import dataset, splits
 from egokin.motion import synth
 from egokin.observe import camera, objects
@@ -81,11 +83,7 @@ def test_a_split_without_takes_is_skipped(tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
   from egokin.commands import synth as synth_cmd
-  from egokin.observe import render
-  try:
-    render.select_gl_backend()
-  except render.RenderBackendError as e:
-    pytest.skip(f"no headless GL backend: {e}")
+  require_gl()
   out = str(tmp_path_factory.mktemp("splits") / "splits")
   parser = argparse.ArgumentParser()
   synth_cmd.register(parser.add_subparsers(dest="command"))
