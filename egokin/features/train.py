@@ -617,6 +617,17 @@ def fit_camera_filter(data: FlowData, n: int, lookahead: int = 0,
                       lookahead)
 
 
+def baseline_camera_filter(train_data: FlowData, config: FeatureConfig
+                           ) -> CameraFilter | None:
+  """The `camera_window_linear` baseline of an evaluation, fitted on the
+  training split: over the encoder's own track window and look-ahead for a
+  camera-fused encoder, else over CAMERA_FILTER_WINDOW intervals."""
+  if config.camera_window:
+    return fit_camera_filter(train_data, config.camera_window,
+                             config.camera_lookahead)
+  return fit_camera_filter(train_data, CAMERA_FILTER_WINDOW)
+
+
 def apply_camera_filter(f: CameraFilter, data: FlowData) -> np.ndarray:
   """(M, 6) the filter's head velocities for every example of `data`."""
   return (_camera_design(data, f.window, f.lookahead) @ f.weights
@@ -688,17 +699,13 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, split: str = "test",
 
   Raises:
     FileNotFoundError: no such checkpoint or dataset.
-    ValueError: the dataset's flow settings differ from the encoder's, or
-      the split holds no take.
+    ValueError: the dataset records no flow settings or other ones than
+      the encoder's (`resolve_flow`), or the split holds no take.
   """
   from egokin.features import extract  # pylint: disable=import-outside-toplevel
   enc = extract.load_encoder(checkpoint)
-  config = enc.config
   ds, manifest = dataset_lib.load_dataset(data_dir)
-  fc = manifest.flow_config()
-  if fc is not None and fc != config.flow_config():
-    raise ValueError(f"{data_dir}: flow settings {fc} differ from the "
-                     f"encoder's ({enc.path}: {config.flow_config()})")
+  config = resolve_flow(enc.config, manifest)  # refuses other flow settings
   names = {"test": ds.test, "train": ds.train,
            "all": list(ds.takes)}[split]
   if not names:
@@ -707,11 +714,9 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, split: str = "test",
   require_camera(data, config.camera_window, f"{data_dir} ({split} split)")
   camera_filter = None
   if ds.train:
-    train_data = load_split(ds, manifest, ds.train, config.flow_stack,
-                            progress)
-    camera_filter = fit_camera_filter(
-        train_data, config.camera_window or CAMERA_FILTER_WINDOW,
-        config.camera_lookahead if config.camera_window else 0)
+    train_data = data if split == "train" else load_split(
+        ds, manifest, ds.train, config.flow_stack, progress)
+    camera_filter = baseline_camera_filter(train_data, config)
   ev = evaluate(enc.predict_fn, enc.params, enc.stats, data,
                 config.infer_batch, config.camera_window, camera_filter,
                 config.camera_lookahead)
@@ -865,10 +870,7 @@ def train(config: FeatureConfig, data_dir: str, out_dir: str, *,
   require_camera(train_data, config.camera_window,
                  f"{data_dir} (train split)")
   require_camera(test_data, config.camera_window, f"{data_dir} (test split)")
-  camera_filter = (
-      fit_camera_filter(train_data, config.camera_window,
-                        config.camera_lookahead) if config.camera_window
-      else fit_camera_filter(train_data, CAMERA_FILTER_WINDOW))
+  camera_filter = baseline_camera_filter(train_data, config)
   model = make_model(config)
   optimizer = make_optimizer(config)
   h, w = train_data.flows.shape[1:3]

@@ -804,7 +804,7 @@ def _lineage(run_dir: str) -> dict:
     return {}
   with open(dyna_meta) as f:
     dyna = json.load(f)
-  out = {k: dyna[k] for k in ("uhc",) if k in dyna}
+  out = {"uhc": dyna["uhc"]} if "uhc" in dyna else {}
   init = dyna.get("sl_run")
   if init:
     out["init"] = init
