@@ -146,6 +146,20 @@ def _centroid(mask):
   return np.array([xs.mean(), ys.mean()]) + 0.5
 
 
+def _head_camera(scene, qpos):
+  """The head camera's world position, orientation (3, 3; columns its x, y,
+  z axes) and fovy (degrees) at `qpos`, from C MuJoCo's mj_forward."""
+  import mujoco
+  m = scene.model
+  d = mujoco.MjData(m)
+  d.qpos[:len(qpos)] = qpos
+  mujoco.mj_forward(m, d)
+  cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA,
+                          humanoid.HEAD_CAMERA_NAME)
+  return (d.cam_xpos[cam].copy(), d.cam_xmat[cam].reshape(3, 3).copy(),
+          float(m.cam_fovy[cam]))
+
+
 def _ego_projection(scene, qpos, point, size):
   """Where world `point` must appear in the size x size egocentric image.
 
@@ -155,17 +169,11 @@ def _ego_projection(scene, qpos, point, size):
   (size / 2) / tan(fovy / 2) px. Returns the pixel (x right, y down, pixel i
   spans [i, i + 1]) and the depth along the view direction (< 0: behind).
   """
-  import mujoco
-  m = scene.model
-  d = mujoco.MjData(m)
-  d.qpos[:len(qpos)] = qpos
-  mujoco.mj_forward(m, d)
-  cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA,
-                          humanoid.HEAD_CAMERA_NAME)
-  assert m.cam_fovy[cam] == pytest.approx(humanoid.HEAD_CAMERA_FOVY)
-  p = d.cam_xmat[cam].reshape(3, 3).T @ (point - d.cam_xpos[cam])
+  pos, xmat, fovy = _head_camera(scene, qpos)
+  assert fovy == pytest.approx(humanoid.HEAD_CAMERA_FOVY)
+  p = xmat.T @ (point - pos)
   depth = -p[2]
-  f = 0.5 * size / np.tan(0.5 * np.radians(m.cam_fovy[cam]))
+  f = 0.5 * size / np.tan(0.5 * np.radians(fovy))
   return np.array([0.5 * size + f * p[0] / depth,
                    0.5 * size - f * p[1] / depth]), depth
 
@@ -295,17 +303,11 @@ def test_rendered_translation_flow_direction(gl, rest_qpos, tmp_path, move):
   the image centre and points flow away from it (~8% expansion, ~2 px at a
   quarter of the image from the centre).
   """
-  import mujoco
   assert humanoid._camera_xyaxes(15.0).split()[:3] == ["-1", "0", "0"]
   scene = _poster_scene(tmp_path)
   qpos = np.stack([rest_qpos, rest_qpos])
   if move == "forward":
-    d = mujoco.MjData(scene.model)
-    d.qpos[:76] = rest_qpos
-    mujoco.mj_forward(scene.model, d)
-    cam = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_CAMERA,
-                            humanoid.HEAD_CAMERA_NAME)
-    view = -d.cam_xmat[cam].reshape(3, 3)[:, 2]
+    view = -_head_camera(scene, rest_qpos)[1][:, 2]
     assert view[1] < -0.9 and view[2] < 0  # ahead (-y), a little down
     qpos[1, :3] += 0.15 * view
   else:
