@@ -70,6 +70,7 @@ import tqdm
 from egokin import dataset as dataset_lib
 from egokin import io as eio
 from egokin.features import model as model_lib
+from egokin.train.checkpoint import saved_abstract
 
 CONFIG_FILE = "config.json"
 EVAL_FILE = "eval.json"
@@ -783,7 +784,8 @@ def restore_checkpoint(run_dir: str, target: Mapping[str, Any] | None = None,
                             f"{os.path.join(run_dir, CHECKPOINT_DIR)}")
   mgr = _manager(run_dir)
   if target is None:
-    raw = mgr.restore(step, args=ocp.args.StandardRestore())
+    raw = mgr.restore(step, args=ocp.args.StandardRestore(saved_abstract(
+        os.path.join(run_dir, CHECKPOINT_DIR, str(step), "default"))))
   else:
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct,
                             {**dict(target), "stats": _stats_tree(

@@ -12,6 +12,12 @@ params and normaliser), so the rest may come from another env or config.
 
 `StopRequest` turns SIGINT / SIGTERM into a flag the host loop polls, so it
 can write a checkpoint and return; a second signal raises KeyboardInterrupt.
+
+`saved_abstract(item_dir)` gives what every restore without a template (a
+run's params read for export or evaluation) passes to orbax: the saved
+arrays' shapes and dtypes on this process's first device, so a checkpoint
+written on a GPU restores on a CPU (orbax would otherwise put each array
+back on the device it was saved from, and fail where there is none).
 """
 
 from __future__ import annotations
@@ -28,6 +34,21 @@ from etils import epath
 from egokin.envs.base import is_batched, supports_save_state
 
 STEP_PREFIX = "ckpt"
+
+
+def saved_abstract(item_dir: str | os.PathLike):
+  """The saved tree of an orbax item directory (e.g. ckpt_<i>/state) as
+  `jax.ShapeDtypeStruct`s on this process's first local device, read from
+  its metadata (no arrays loaded)."""
+  handler = ocp.StandardCheckpointHandler()
+  try:
+    tree = handler.metadata(epath.Path(item_dir)).tree
+  finally:
+    handler.close()
+  here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+  return jax.tree.map(
+      lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=here), tree,
+      is_leaf=lambda m: hasattr(m, "shape") and hasattr(m, "dtype"))
 
 
 def _batch_fn(env, fn):
@@ -122,19 +143,18 @@ class Checkpointer:
     as saved (nested dicts, no TrainState structure), e.g. to read a run's
     params without rebuilding its env and optimizer."""
     out = self._manager.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+        state=ocp.args.StandardRestore(saved_abstract(self.item_dir(step))),
+        config=ocp.args.JsonRestore()))
     return out.state, dict(out.config)
+
+  def item_dir(self, step: int, item: str = "state") -> str:
+    """DIR/ckpt_<step>/<item>: where orbax wrote that item."""
+    return os.path.join(self.directory, f"{STEP_PREFIX}_{step}", item)
 
   def saved_shapes(self, step: int) -> dict[str, tuple[int, ...]]:
     """{'params/policy/params/Dense_0/kernel': shape, ...}: every array of
     the saved state of `step`, read from its metadata (no arrays loaded)."""
-    handler = ocp.StandardCheckpointHandler()
-    try:
-      tree = handler.metadata(epath.Path(self.directory)
-                              / f"{STEP_PREFIX}_{step}" / "state").tree
-    finally:
-      handler.close()
-    return _leaf_shapes(tree)
+    return _leaf_shapes(saved_abstract(self.item_dir(step)))
 
   def restore_fields(self, step: int, template: dict) -> dict:
     """{field: subtree} of `step`: only the saved state's top-level fields

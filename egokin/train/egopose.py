@@ -276,7 +276,8 @@ def restore_params(run_dir: str) -> tuple[Any, RunningStats, int]:
     if step is None:
       raise FileNotFoundError(f"{run_dir}: no checkpoint (ckpt_<i>/)")
     raw = ckpt._manager.restore(  # pylint: disable=protected-access
-        step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+        step, args=ocp.args.Composite(state=ocp.args.StandardRestore(
+            ckpt_lib.saved_abstract(ckpt.item_dir(step)))))
   finally:
     ckpt.close()
   state = raw.state
