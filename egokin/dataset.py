@@ -376,6 +376,29 @@ def set_manifest_features(root: str, features_file: str) -> None:
   write_manifest(root, raw)
 
 
+def parse_data_spec(spec: str) -> tuple[str, dict[str, str]]:
+  """(path, {"meta": ..., "features": ...}) of a `--data` argument.
+
+  "PKL,meta=META,features=FEATURES" names an authors' pickle with its split
+  and features files (either option may be left out); a path that exists as
+  written is taken whole, commas and all.
+
+  Raises:
+    ValueError: an option other than meta= / features=, or one given twice.
+  """
+  if os.path.exists(spec) or "," not in spec:
+    return spec, {}
+  path, *opts = spec.split(",")
+  out = {}
+  for opt in opts:
+    key, sep, value = opt.partition("=")
+    if not sep or key not in ("meta", "features") or key in out or not value:
+      raise ValueError(f"--data {spec!r}: expected PATH[,meta=FILE]"
+                       "[,features=FILE]")
+    out[key] = value
+  return path, out
+
+
 def load_dataset(path: str | os.PathLike, meta: str | None = None,
                  features: str | None = None
                  ) -> tuple[authors.AuthorsDataset, Manifest]:
@@ -385,7 +408,9 @@ def load_dataset(path: str | os.PathLike, meta: str | None = None,
     path: a directory made by `build_dataset` (its manifest names the
       pickle, meta and features files), or an authors' dataset pickle (in
       their humanoid's frames, converted to egokin's on reading:
-      `egokin.motion.convention`).
+      `egokin.motion.convention`), or the command line's `--data` form of
+      one with its files, "PKL[,meta=META][,features=FEATURES]"
+      (`parse_data_spec`).
     meta: the meta file of an authors' pickle (default: none, no splits).
     features: a separate features pickle {take: (T, 512)}; for a directory
       the manifest's (if any) is the default.
@@ -398,7 +423,9 @@ def load_dataset(path: str | os.PathLike, meta: str | None = None,
     FileNotFoundError: naming the missing path.
     FileFormatError: (a ValueError) for invalid content.
   """
-  name = os.fspath(path)
+  name, opts = parse_data_spec(os.fspath(path))
+  meta = opts.get("meta", meta)
+  features = opts.get("features", features)
   if not os.path.exists(name):
     raise FileNotFoundError(f"{name}: no such dataset directory or file")
   if os.path.isdir(name):

@@ -15,7 +15,10 @@ from the takes' flows, so a GPU call can carry the set (the session's
 carry limit is 64 MiB) and train on the takes the shipped controller can
 track (walk and sit, assets/uhc). Without a meta file every take of the
 pickle trains. --meta also writes a meta file putting every chosen take in
---split (a held-out set for `egokin report --data OUT.pkl,meta=META.yml`).
+--split (a held-out set for `egokin report --data OUT.pkl,meta=META.yml`);
+with --split all, the dataset's own train / test splits of the chosen takes
+(`egokin train posereg --data OUT.pkl,meta=META.yml` trains on the one and
+evaluates on the other).
 """
 import argparse
 import os
@@ -71,9 +74,14 @@ def main(argv=None) -> int:
                                  take.get("cam_vels"))
     out[authors.FEATURES_KEY] = np.asarray(phi, np.float32)
     takes[n] = out
-  split = {} if args.meta is None else {
-      "meta_path": args.meta,
-      ("test" if args.split == "test" else "train"): list(takes)}
+  if args.meta is None:
+    split = {}
+  elif args.split == "all":  # the dataset's own splits of the chosen takes
+    split = {"meta_path": args.meta,
+             "train": [n for n in takes if n in ds.train],
+             "test": [n for n in takes if n in ds.test]}
+  else:
+    split = {"meta_path": args.meta, args.split: list(takes)}
   authors.write_authors_dataset(args.out, takes, **split)
   frames = sum(t["qpos"].shape[0] for t in takes.values())
   print(f"{args.out}: {len(takes)} takes ({per_kind}), {frames} frames, "

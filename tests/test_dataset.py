@@ -104,6 +104,24 @@ def test_authors_pickle_loads_alike(tiny_dataset):
   assert ds.train == ("walk-00", "push-01")
   assert manifest.takes["crouch-02"].split == "test"
   assert manifest.takes["crouch-02"].flow is None
+  # The command line's --data form of the same files.
+  spec, _ = dataset.load_dataset(
+      f"{os.path.join(tiny_dataset, raw['dataset'])},"
+      f"meta={os.path.join(tiny_dataset, raw['meta'])}")
+  assert spec.train == ds.train and spec.test == ds.test
+
+
+def test_parse_data_spec(tmp_path):
+  assert dataset.parse_data_spec("d.pkl") == ("d.pkl", {})
+  assert dataset.parse_data_spec("d.pkl,meta=m.json,features=f.pkl") == (
+      "d.pkl", {"meta": "m.json", "features": "f.pkl"})
+  odd = tmp_path / "a,b"  # an existing path is taken whole
+  odd.mkdir()
+  assert dataset.parse_data_spec(str(odd)) == (str(odd), {})
+  for bad in ("d.pkl,metadata=m.json", "d.pkl,meta=a,meta=b", "d.pkl,meta=",
+              "d.pkl,m.json"):
+    with pytest.raises(ValueError, match="expected PATH"):
+      dataset.parse_data_spec(bad)
 
 
 def test_load_dataset_errors(tmp_path):

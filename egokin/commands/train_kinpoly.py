@@ -82,7 +82,8 @@ def add_parser(train_sub) -> None:
   p.add_argument("--stage", choices=sorted(STAGES), default="sl",
                  help="sl: supervised (Alg. 1); dyna: dynamics-regulated")
   p.add_argument("--data", required=True,
-                 help="dataset directory (egokin synth dataset) or pickle")
+                 help="dataset directory (egokin synth dataset), or an "
+                 "authors' pickle: PKL[,meta=FILE][,features=FILE]")
   p.add_argument("--config", help="KinSLConfig JSON (experiments/"
                  "kinpoly_sl_*.json)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

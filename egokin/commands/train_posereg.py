@@ -54,7 +54,8 @@ def add_parser(train_subparsers) -> argparse.ArgumentParser:
       "posereg", help="train the PoseReg baseline", description=__doc__,
       formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--data", required=True,
-                 help="dataset directory with features")
+                 help="dataset directory with features, or an authors' "
+                 "pickle with its splits: PKL,meta=FILE[,features=FILE]")
   add_run_arguments(p, "PoseRegConfig JSON")
   p.set_defaults(func=_train)
   return p

@@ -108,15 +108,8 @@ def load_source(spec: str, label: str | None = None) -> Source:
       "PKL[,meta=META][,features=FEATURES]".
     label: its name in the report (default: the file / folder name).
   """
-  path, *opts = spec.split(",")
-  kwargs = {}
-  for opt in opts:
-    key, sep, value = opt.partition("=")
-    if not sep or key not in ("meta", "features"):
-      raise ValueError(f"--data {spec!r}: expected PATH[,meta=FILE]"
-                       "[,features=FILE]")
-    kwargs[key] = value
-  data, manifest = dataset_lib.load_dataset(path, **kwargs)
+  path, _ = dataset_lib.parse_data_spec(spec)
+  data, manifest = dataset_lib.load_dataset(spec)
   name = label or os.path.splitext(os.path.basename(os.path.normpath(path)))[0]
   return Source(safe_filename(name), data, manifest)
 
