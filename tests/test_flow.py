@@ -1,6 +1,7 @@
 """Optical flow on synthetic shifts, video reading / resampling, flow cache."""
 
 import os
+import struct
 
 import cv2
 import numpy as np
@@ -84,13 +85,85 @@ def test_resampled_flow_is_per_output_interval():
   base = _texture(seed=3)
   src = np.array([0, 1, 1, 2, 4])
   frames = np.stack([np.roll(base, 4 * i, axis=1) for i in src])
-  f = flow_lib.compute_flow(frames, src_index=src, ratio=0.5)
+  f = flow_lib.compute_flow(frames, src_index=src, src_time=src * 2.0)
   dx = np.median(f[:, 12:-12, 12:-12, 0].reshape(5, -1), 1)
   np.testing.assert_allclose(dx, [2.0] * 5, atol=0.5)
   plain = flow_lib.compute_flow(frames)  # without the indices: 0 at the repeat
   assert abs(np.median(plain[2, 12:-12, 12:-12, 0])) < 0.5
   with pytest.raises(ValueError, match="non-decreasing"):
-    flow_lib.compute_flow(frames, src_index=src[::-1], ratio=0.5)
+    flow_lib.compute_flow(frames, src_index=src[::-1], src_time=src * 2.0)
+  with pytest.raises(ValueError, match="non-decreasing"):  # time runs back
+    flow_lib.compute_flow(frames, src_index=src, src_time=-src * 2.0)
+  with pytest.raises(ValueError, match="together"):
+    flow_lib.compute_flow(frames, src_index=src)
+
+
+def _set_frame_rates(path, rates):
+  """Rewrites an mp4's video sample durations (its `stts` box) to 1 /
+  `rates` (fps per frame): a variable-frame-rate file made from OpenCV's
+  constant-rate one. FFmpeg writes `moov` after `mdat`, so a longer `stts`
+  moves no sample data (asserted); only the sizes of the boxes that hold it
+  change."""
+  data = bytearray(open(path, "rb").read())
+  holders = (b"moov", b"trak", b"mdia", b"minf", b"stbl")
+  found = {}
+
+  def walk(start, end, parents):
+    pos = start
+    while pos < end:
+      size = struct.unpack(">I", data[pos:pos + 4])[0]
+      kind = bytes(data[pos + 4:pos + 8])
+      found.setdefault(kind, (pos, size, parents))
+      if kind in holders:
+        walk(pos + 8, pos + size, parents + (pos,))
+      pos += size
+  walk(0, len(data), ())
+  assert found[b"mdat"][0] < found[b"moov"][0]
+  mdhd = found[b"mdhd"][0]
+  assert data[mdhd + 8] == 0  # version 0: 32-bit times
+  scale = struct.unpack(">I", data[mdhd + 20:mdhd + 24])[0]
+  assert all(scale % r == 0 for r in rates)  # whole ticks
+  pos, size, parents = found[b"stts"]
+  body = struct.pack(">II", 0, len(rates)) + b"".join(
+      struct.pack(">II", 1, scale // r) for r in rates)
+  box = struct.pack(">I", 8 + len(body)) + b"stts" + body
+  grow = len(box) - size
+  data[pos:pos + size] = box
+  for p in parents:
+    old = struct.unpack(">I", data[p:p + 4])[0]
+    data[p:p + 4] = struct.pack(">I", old + grow)
+  open(path, "wb").write(bytes(data))
+
+
+def test_variable_frame_rate_video_is_resampled_by_its_timestamps(tmp_path):
+  """12 frames, the first 8 taken at 60 fps and the last 4 at 15 fps (same
+  duration as 12 at 30 fps), panning 2 px a frame: read at 30 fps by time,
+  frames 0, 2, 4, 6, 8, 8, 9, 9, 10, 10, 11 (nearest, ties to the earlier)
+  where the nominal rate would give every frame once; the flow per output
+  interval is the pan's speed, 4 px then 1 px."""
+  path = tmp_path / "vfr.mp4"
+  _write_video(path, 12, 30.0, size=64, shift=2)
+  _set_frame_rates(path, [60] * 8 + [15] * 4)
+  video = video_lib.read_video_indexed(path, 64)
+  want = [0, 2, 4, 6, 8, 8, 9, 9, 10, 10, 11]
+  np.testing.assert_array_equal(video.src_index, want)
+  t = np.r_[np.arange(8) / 60.0, 8 / 60.0 + np.arange(4) / 15.0]
+  np.testing.assert_allclose(video.src_time, t[want], atol=1e-6)
+  # The caller's rate overrides the timestamps: every frame once.
+  fixed = video_lib.read_video_indexed(path, 64, src_fps=30.0)
+  np.testing.assert_array_equal(fixed.src_index, np.arange(12))
+  f = flow_lib.video_flow(path, flow_lib.FlowConfig(width=64, height=64))
+  dx = np.median(f[1:, 8:-8, 8:-8, 0].reshape(len(want) - 1, -1), 1)
+  np.testing.assert_allclose(dx, [4.0] * 4 + [1.0] * 6, atol=0.4)
+
+
+def test_constant_rate_timestamps_are_index_over_rate(tmp_path):
+  path = tmp_path / "v24.mp4"
+  _write_video(path, 10, 24.0)
+  video = video_lib.read_video_indexed(path, fps=24.0)
+  np.testing.assert_array_equal(video.src_index, np.arange(10))
+  np.testing.assert_allclose(video.src_time, np.arange(10) / 24.0, atol=1e-6)
+  assert video.src_fps == pytest.approx(24.0)
 
 
 @pytest.mark.parametrize("src_fps, shift", [(24.0, 2), (60.0, 1)])

@@ -35,7 +35,8 @@ METHODS = ("dis", "farneback")
 DIS_PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
                "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
                "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
-_CACHE_VERSION = 2  # 2: resampled videos' flow per output interval
+_CACHE_VERSION = 3  # 2: resampled videos' flow per output interval; 3: source
+# frames timed by their container timestamps (variable-frame-rate video)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,21 +84,22 @@ def _pair_flow_fn(config: FlowConfig):
 def compute_flow(frames: np.ndarray | Sequence[np.ndarray],
                  config: FlowConfig = FlowConfig(),
                  src_index: np.ndarray | None = None,
-                 ratio: float = 1.0) -> np.ndarray:
+                 src_time: np.ndarray | None = None) -> np.ndarray:
   """Flow between consecutive frames.
 
   Args:
     frames: (T, H, W, 3) uint8 RGB or (T, H, W) uint8 gray, at the size and
       rate wanted (no resizing is done here).
     config: method and preset (size, fps and dtype are not used here).
-    src_index, ratio: for frames resampled from another rate
+    src_index, src_time: for frames resampled from another rate
       (`egokin.observe.video.read_video_indexed`): the source frame of each
-      frame (T,) and source fps / output fps. Each flow is then the
-      displacement over one output interval: the flow between the two
-      frames' sources scaled by ratio / (their source-index gap), and where
-      resampling repeated a frame (gap 0, upsampling), the flow of the
-      source interval ending there (else the one starting there) scaled by
-      ratio, rather than the zero flow of a frame with itself.
+      frame (T,) and its time (T,) in output frame intervals (seconds x
+      output fps; i x out_fps / src_fps at a constant rate). Each flow is
+      then the displacement over one output interval: the flow between the
+      two frames' sources divided by their time gap, and where resampling
+      repeated a frame (upsampling), the flow of the source interval ending
+      there (else the one starting there) divided by that interval's time,
+      rather than the zero flow of a frame with itself.
 
   Returns:
     (T, H, W, 2) float32 pixel displacements; flow[t] is frame t-1 -> t for
@@ -110,39 +112,46 @@ def compute_flow(frames: np.ndarray | Sequence[np.ndarray],
   if len(gray) == 1:
     return np.zeros((1, h, w, 2), np.float32)
   fn = _pair_flow_fn(config)
+  if (src_index is None) != (src_time is None):
+    raise ValueError("compute_flow: give src_index and src_time together")
   if src_index is None:
     flows = [fn(a, b) for a, b in zip(gray[:-1], gray[1:])]
   else:
-    flows = _resampled_flows(gray, np.asarray(src_index), float(ratio), fn)
+    flows = _resampled_flows(gray, np.asarray(src_index),
+                             np.asarray(src_time, np.float64), fn)
   flows.insert(0, flows[0])
   return np.stack(flows, 0).astype(np.float32)
 
 
-def _resampled_flows(gray, src, ratio, fn):
+def _resampled_flows(gray, src, times, fn):
   """`compute_flow`'s flows 1..T-1 of frames resampled from source frames
-  `src` (non-decreasing) at source fps / output fps = `ratio`."""
-  if src.shape != (len(gray),) or np.any(np.diff(src) < 0):
-    raise ValueError(f"compute_flow: src_index must be ({len(gray)},) "
-                     f"non-decreasing source frame indices, got {src}")
+  `src` (non-decreasing) taken at `times` (output intervals, increasing with
+  the source index)."""
+  n = len(gray)
+  if (src.shape != (n,) or times.shape != (n,) or np.any(np.diff(src) < 0)
+      or np.any(np.diff(times)[np.diff(src) > 0] <= 0)):
+    raise ValueError(f"compute_flow: src_index and src_time must be ({n},), "
+                     "non-decreasing source frame indices and their times "
+                     f"(increasing with the index), got {src} and {times}")
   first = {}  # source index -> its first output frame
   for k, i in enumerate(src):
     first.setdefault(int(i), k)
   raw = {}  # (source a, source b) -> raw flow between them
 
-  def pair(a, b):
+  def per_interval(a, b):  # the flow a -> b over one output interval
     if (a, b) not in raw:
       raw[(a, b)] = fn(gray[first[a]], gray[first[b]])
-    return raw[(a, b)]
+    return raw[(a, b)] / (times[first[b]] - times[first[a]])
 
   flows = []
-  for k in range(1, len(gray)):
+  for k in range(1, n):
     a, b = int(src[k - 1]), int(src[k])
     if b > a:
-      flows.append(pair(a, b) * (ratio / (b - a)))
+      flows.append(per_interval(a, b))
     elif b - 1 in first:
-      flows.append(pair(b - 1, b) * ratio)
+      flows.append(per_interval(b - 1, b))
     elif b + 1 in first:
-      flows.append(pair(b, b + 1) * ratio)
+      flows.append(per_interval(b, b + 1))
     else:  # one source frame repeated: no motion to measure
       flows.append(np.zeros(gray[0].shape + (2,), np.float32))
   return flows
@@ -184,9 +193,10 @@ def video_flow(path: str | os.PathLike, config: FlowConfig = FlowConfig(),
         return z["flow"].astype(np.float32)
     except (OSError, ValueError, KeyError):
       pass  # unreadable cache entry: recompute and overwrite it
-  frames, src_index, src_fps = video_lib.read_video_indexed(
-      path, (config.width, config.height), config.fps)
-  flow = compute_flow(frames, config, src_index, src_fps / config.fps)
+  video = video_lib.read_video_indexed(path, (config.width, config.height),
+                                       config.fps)
+  flow = compute_flow(video.frames, config, video.src_index,
+                      video.src_time * config.fps)
   if cached is not None:
     os.makedirs(cache_dir, exist_ok=True)
     atomic_save_npz(cached, flow=flow.astype(config.dtype),

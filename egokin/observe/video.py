@@ -2,12 +2,16 @@
 
 `read_video(path, size, fps)` decodes any video OpenCV can open, resizes every
 frame to `size` and resamples it to `fps` (30 by default) by nearest frame in
-time: output frame k (time k / fps) is the source frame whose time
-i / src_fps is nearest (ties to the earlier), so a 60 fps video gives every
+time: output frame k (time k / fps after the first frame) is the source frame
+whose time is nearest (ties to the earlier), so a 60 fps video gives every
 second frame, a 15 fps one every frame twice, and n source frames give
 floor((n - 1/2) * fps / src_fps) + 1 output frames (every output time up to
 half a source interval past the last frame; 120 frames at 60 fps give 60,
-3 at 24 fps give 4). Frames are RGB uint8.
+3 at 24 fps give 4). A source frame's time is its timestamp in the container
+(a phone's variable-frame-rate video is resampled by when its frames were
+taken), or i / src_fps where the container gives none that increases, and
+always when `src_fps` is passed (the caller's rate overrides the file's).
+Frames are RGB uint8.
 
 `video_writer(path, fps, size)` is a context manager for writing a video
 atomically: frames go to a temporary file next to `path`, which replaces
@@ -26,6 +30,7 @@ import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -95,17 +100,18 @@ def iter_video(path: str | os.PathLike,
     ValueError: the file cannot be decoded, holds no frame, or has no frame
       rate and `src_fps` is not given.
   """
-  for _, frame in iter_video_indexed(path, size, fps, src_fps)[1]:
+  for _, _, frame in iter_video_indexed(path, size, fps, src_fps)[1]:
     yield frame
 
 
 def iter_video_indexed(path: str | os.PathLike,
                        size: int | tuple[int, int] | None = None,
                        fps: float = FPS, src_fps: float | None = None):
-  """(source rate, iterator of (source index, frame)): `iter_video` that
-  also says which source frame each output frame is, for consumers that
-  must know the time between frames (optical flow of a resampled video).
-  The file is opened (and its rate checked) before this returns."""
+  """(source rate, iterator of (source index, source time, frame)):
+  `iter_video` that also says which source frame each output frame is and
+  when it was taken (seconds after the first frame), for consumers that must
+  know the time between frames (optical flow of a resampled video). The file
+  is opened (and its rate checked) before this returns."""
   if fps <= 0:
     raise ValueError(f"fps must be positive, got {fps}")
   wh = _as_size(size)
@@ -118,32 +124,72 @@ def iter_video_indexed(path: str | os.PathLike,
   except Exception:
     cap.release()
     raise
+  stamped = not src_fps
+
+  def convert(frame):
+    if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
+      frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
 
   def frames():
-    ratio = rate / fps
-    k, i = 0, 0  # next output frame, current source frame
+    k = 0  # next output frame
+    prev = None  # (index, time, decoded frame) of the last source frame
     try:
-      while True:
-        ok, frame = cap.read()
-        if not ok:
-          break
-        out = None
-        # Emit every output frame whose nearest source frame is i (ties go
-        # to the earlier frame; module doc for the count).
-        while int(np.ceil(k * ratio - 0.5 - 1e-9)) == i:
-          if out is None:
-            if wh is not None and (frame.shape[1], frame.shape[0]) != wh:
-              frame = cv2.resize(frame, wh, interpolation=cv2.INTER_AREA)
-            out = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-          yield i, out
-          k += 1
-        i += 1
-      if i == 0:
+      for i, t, frame in _source_frames(cap, rate, stamped):
+        if prev is not None:  # outputs nearer prev than this frame
+          out = None
+          while _at_or_before(k / fps, 0.5 * (prev[1] + t)):
+            out = convert(prev[2]) if out is None else out
+            yield prev[0], prev[1], out
+            k += 1
+        prev = (i, t, frame)
+      if prev is None:
         raise ValueError(f"{name}: the video holds no decodable frame")
+      out = None  # up to half a source interval past the last frame
+      while _at_or_before(k / fps, prev[1] + 0.5 / rate):
+        out = convert(prev[2]) if out is None else out
+        yield prev[0], prev[1], out
+        k += 1
     finally:
       cap.release()
 
   return rate, frames()
+
+
+def _at_or_before(t: float, limit: float) -> bool:
+  # 1 us: containers round timestamps to their time base (ties go to the
+  # earlier frame, as with exact times).
+  return t <= limit + 1e-6
+
+
+def _source_frames(cap: cv2.VideoCapture, rate: float, stamped: bool):
+  """(index, seconds after the first frame, BGR frame) of each decoded
+  frame: the container's timestamp where it increases, else the last time
+  plus 1 / rate."""
+  i, t0, last = 0, None, None
+  while True:
+    ok, frame = cap.read()
+    if not ok:
+      return
+    t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0 if stamped else i / rate
+    if t0 is None:
+      t0 = t if np.isfinite(t) else 0.0
+    t = t - t0
+    if last is not None and not (np.isfinite(t) and t > last):
+      t = last + 1.0 / rate
+    elif last is None:
+      t = 0.0
+    yield i, t, frame
+    last, i = t, i + 1
+
+
+class IndexedVideo(NamedTuple):
+  """A video read at a rate, with where each output frame came from."""
+
+  frames: np.ndarray  # (T, H, W, 3) uint8 RGB
+  src_index: np.ndarray  # (T,) int64 source frame of each
+  src_time: np.ndarray  # (T,) float64 its time, seconds after the first
+  src_fps: float  # the source rate (the container's or the caller's)
 
 
 def read_video(path: str | os.PathLike,
@@ -151,18 +197,20 @@ def read_video(path: str | os.PathLike,
                fps: float = FPS,
                src_fps: float | None = None) -> np.ndarray:
   """A whole video as (T, H, W, 3) uint8 RGB at `fps`; see `iter_video`."""
-  return read_video_indexed(path, size, fps, src_fps)[0]
+  return read_video_indexed(path, size, fps, src_fps).frames
 
 
 def read_video_indexed(path: str | os.PathLike,
                        size: int | tuple[int, int] | None = None,
-                       fps: float = FPS, src_fps: float | None = None):
-  """(frames (T, H, W, 3) uint8 RGB at `fps`, source index of each (T,),
-  source frame rate); see `iter_video_indexed`."""
+                       fps: float = FPS,
+                       src_fps: float | None = None) -> IndexedVideo:
+  """A whole video at `fps` with its frames' source indices and times; see
+  `iter_video_indexed`."""
   rate, it = iter_video_indexed(path, size, fps, src_fps)
-  pairs = list(it)
-  return (np.stack([f for _, f in pairs], 0),
-          np.array([i for i, _ in pairs], np.int64), rate)
+  rows = list(it)
+  return IndexedVideo(np.stack([f for _, _, f in rows], 0),
+                      np.array([i for i, _, _ in rows], np.int64),
+                      np.array([t for _, t, _ in rows], np.float64), rate)
 
 
 def video_info(path: str | os.PathLike) -> VideoInfo:
