@@ -365,6 +365,10 @@ def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
   assert "opt_state" not in train_lib.restore_checkpoint(exported)
   enc = extract.load_encoder(exported)
   assert enc.step == 4
+  wide = dataclasses.replace(enc, config=dataclasses.replace(
+      enc.config, flow_width=2 * enc.config.flow_width))
+  with pytest.raises(ValueError, match=r"export: .*flow_width.*flow width="):
+    extract.write_dataset_features(tiny_dataset, wide, progress=False)
   path = extract.write_dataset_features(tiny_dataset, enc, progress=False)
   ds, manifest = dataset.load_dataset(tiny_dataset)
   assert manifest.features == path

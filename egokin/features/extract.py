@@ -218,10 +218,10 @@ def write_dataset_features(dataset_dir: str, encoder: Encoder,
       its embedding is not the authors' 512 wide.
   """
   manifest = dataset_lib.read_manifest(dataset_dir)
-  fc = manifest.flow_config()
-  if fc is not None and fc != encoder.config.flow_config():
-    raise ValueError(f"{encoder.path}: flow settings {encoder.config.flow_config()} "
-                     f"differ from the dataset's {fc} ({dataset_dir})")
+  try:
+    train_lib.resolve_flow(encoder.config, manifest)
+  except ValueError as e:
+    raise ValueError(f"{encoder.path}: {e}") from None
   from egokin.motion import authors  # pylint: disable=import-outside-toplevel
   if encoder.embed_dim != authors.FEATURE_DIM:
     raise ValueError(f"{encoder.path}: embed_dim {encoder.embed_dim}, but the "
