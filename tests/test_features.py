@@ -331,6 +331,59 @@ def test_features_cli_on_rendered_video(trained_run, tiny_dataset, tmp_path):
     np.testing.assert_allclose(z["features"], phi, atol=1e-3)
 
 
+def test_features_cli_on_a_folder_of_videos(trained_run, tiny_dataset,
+                                            tmp_path):
+  """A folder of videos (and one given beside it) gives one npz per video,
+  equal to the single-video command's, with each video's camera track read
+  from the --camera folder by name and the flows cached."""
+  import shutil
+  from egokin import dataset
+  run, _ = trained_run
+  _, manifest = dataset.load_dataset(tiny_dataset)
+  vids, cams = tmp_path / "vids", tmp_path / "cams"
+  vids.mkdir()
+  cams.mkdir()
+  names = ("walk-00", "crouch-02")
+  for n in names:
+    shutil.copy(manifest.takes[n].camera, cams / f"{n}.csv")
+  shutil.copy(manifest.takes[names[0]].video, vids / f"{names[0]}.mp4")
+  (vids / "notes.txt").write_text("not a video, not listed\n")
+  other = tmp_path / f"{names[1]}.mp4"
+  shutil.copy(manifest.takes[names[1]].video, other)
+  out, cache = tmp_path / "out", tmp_path / "flows"
+  parser = _features_parser()
+  args = parser.parse_args(["features", str(vids), str(other), "--camera",
+                            str(cams), "--checkpoint", run, "--out", str(out),
+                            "--flow-cache", str(cache)])
+  assert args.func(args) == 0
+  assert sorted(os.listdir(out)) == sorted(f"{n}.npz" for n in names)
+  assert len(os.listdir(cache)) == 2
+  one = tmp_path / "one.npz"
+  args = parser.parse_args(["features", str(other), "--camera",
+                            str(cams / f"{names[1]}.csv"), "--checkpoint", run,
+                            "--out", str(one)])
+  assert args.func(args) == 0
+  with np.load(one) as a, np.load(out / f"{names[1]}.npz") as b:
+    np.testing.assert_array_equal(a["features"], b["features"])
+    np.testing.assert_array_equal(a["camera_pose"], b["camera_pose"])
+  os.remove(cams / f"{names[1]}.csv")
+  args = parser.parse_args(["features", str(vids), str(other), "--camera",
+                            str(cams), "--checkpoint", run, "--out", str(out)])
+  with pytest.raises(FileNotFoundError, match=f"{names[1]}.csv"):
+    args.func(args)
+  args = parser.parse_args(["features", str(vids), "--camera",
+                            str(cams / f"{names[0]}.csv"), "--checkpoint",
+                            run, "--out", str(out)])
+  with pytest.raises(ValueError, match="a folder of <video name>.csv"):
+    args.func(args)
+  from egokin.observe import video as video_lib
+  shutil.copy(other, vids / f"{names[1]}.mp4")
+  with pytest.raises(ValueError, match=f"two videos named '{names[1]}'"):
+    video_lib.list_videos([vids, other])
+  with pytest.raises(ValueError, match="no video file"):
+    video_lib.list_videos([cams])
+
+
 def test_features_errors(trained_run, tmp_path):
   run, _ = trained_run
   parser = _features_parser()

@@ -3,7 +3,8 @@
     egokin train features --data DIR [--config FILE] [--set key=value ...]
                           [--resume RUN] --out RUN
     egokin features VIDEO [--camera traj.csv] [--checkpoint RUN]
-                    --out take.npz
+                    [--flow-cache DIR] --out take.npz
+    egokin features VIDEO|FOLDER ... [--camera CSV_FOLDER] --out FOLDER
     egokin features --dataset DIR [--checkpoint RUN]
 
 `train features` trains the CNN (`egokin.features.train`) on a dataset of
@@ -16,7 +17,10 @@ a run's latest checkpoint (its config.json is the default config).
 `features` writes per-frame features of a video: take.npz with "features"
 (T, D), "head_vels_pred" (T, 6) and, with --camera, the camera track
 ("camera_time", "camera_pose", "camera_vels"); a camera-fused encoder
-(trained with `camera_window` > 0) needs --camera, its input. With --dataset it writes
+(trained with `camera_window` > 0) needs --camera, its input. Several
+videos, or folders of them, give FOLDER/<video name>.npz each (with the
+tracks CSV_FOLDER/<video name>.csv), a progress bar over the videos.
+With --dataset it writes
 DIR/features.pkl for every take of a dataset instead. The checkpoint
 defaults to the repository's assets/features/.
 
@@ -63,19 +67,29 @@ def _features(args: argparse.Namespace) -> int:
   # pylint: disable=import-outside-toplevel
   from egokin.features import extract
   # pylint: enable=import-outside-toplevel
-  if (args.video is None) == (args.dataset is None):
-    raise ValueError("give either a VIDEO (with --out) or --dataset DIR")
-  if args.video is not None and args.out is None:
-    raise ValueError("--out take.npz is required with a VIDEO")
-  if args.video is not None and not os.path.exists(args.video):
-    raise FileNotFoundError(f"{args.video}: no such video file")
+  if bool(args.video) == (args.dataset is not None):
+    raise ValueError("give either VIDEO ... (with --out) or --dataset DIR")
+  if args.video and args.out is None:
+    raise ValueError("--out is required with a VIDEO (take.npz, or a folder "
+                     "for several videos or a folder of them)")
+  batch = len(args.video) > 1 or any(os.path.isdir(v) for v in args.video)
+  if not batch and not os.path.exists(args.video[0]):
+    raise FileNotFoundError(f"{args.video[0]}: no such video file")
+  if batch and args.camera is not None and not os.path.isdir(args.camera):
+    raise ValueError(f"--camera {args.camera}: with several videos, a folder "
+                     "of <video name>.csv tracks")
   encoder = extract.load_encoder(args.checkpoint)
   if args.dataset is not None:
     path = extract.write_dataset_features(args.dataset, encoder)
     print(f"wrote {path}")
     return 0
-  arrays = extract.write_video_features(encoder, args.video, args.out,
-                                        args.camera)
+  if batch:
+    outs = extract.write_videos_features(encoder, args.video, args.out,
+                                         args.camera, args.flow_cache)
+    print(f"wrote {len(outs)} feature files to {args.out}")
+    return 0
+  arrays = extract.write_video_features(encoder, args.video[0], args.out,
+                                        args.camera, args.flow_cache)
   t, d = arrays["features"].shape
   msg = f"wrote {args.out}: {t} frames x {d} features"
   if "camera_pose" in arrays:
@@ -113,15 +127,21 @@ def register(subparsers) -> argparse.ArgumentParser:
       "features", help="per-frame flow features of a video or a dataset",
       description=__doc__,
       formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("video", nargs="?", default=None, metavar="VIDEO",
-                 help="a video file (resized, resampled to 30 fps)")
+  p.add_argument("video", nargs="*", default=[], metavar="VIDEO",
+                 help="a video file (resized, resampled to 30 fps), or "
+                 "several, or folders of them")
   p.add_argument("--camera", default=None, metavar="CSV",
                  help="camera trajectory CSV (time,x,y,z,qw,qx,qy,qz); "
-                 "required by a camera-fused encoder (camera_window > 0)")
+                 "required by a camera-fused encoder (camera_window > 0); "
+                 "with several videos, a folder of <video name>.csv")
   p.add_argument("--checkpoint", default=None, metavar="RUN",
                  help="feature checkpoint directory (default: the shipped "
                       "assets/features/)")
-  p.add_argument("--out", default=None, help="output .npz")
+  p.add_argument("--out", default=None, help="output .npz; with several "
+                 "videos, a folder for <video name>.npz")
+  p.add_argument("--flow-cache", default=None, metavar="DIR",
+                 help="cache each video's optical flow here (reused while "
+                 "the file and the flow settings are unchanged)")
   p.add_argument("--dataset", default=None, metavar="DIR",
                  help="instead: features of every take of a dataset")
   p.set_defaults(func=_features)

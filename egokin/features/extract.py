@@ -197,15 +197,51 @@ def video_features(encoder: Encoder, video: str | os.PathLike,
 
 
 def write_video_features(encoder: Encoder, video: str, out: str,
-                         camera: str | None = None) -> dict[str, np.ndarray]:
+                         camera: str | None = None,
+                         cache_dir: str | None = None
+                         ) -> dict[str, np.ndarray]:
   """`video_features` written atomically to an .npz at `out`."""
-  arrays = video_features(encoder, video, camera)
+  arrays = video_features(encoder, video, camera, cache_dir)
   d = os.path.dirname(os.path.abspath(out))
   os.makedirs(d, exist_ok=True)
   eio.atomic_save_npz(out, **arrays,
                       checkpoint=np.frombuffer(
                           os.path.abspath(encoder.path).encode(), np.uint8))
   return arrays
+
+
+def write_videos_features(encoder: Encoder, videos, out_dir: str,
+                          camera_dir: str | None = None,
+                          cache_dir: str | None = None,
+                          progress: bool = True) -> list[str]:
+  """`write_video_features` of each of `videos` (files or folders,
+  `egokin.observe.video.list_videos`) into OUT_DIR/<stem>.npz, with the
+  camera track CAMERA_DIR/<stem>.csv of each when a folder is given and the
+  flows cached in `cache_dir`. Returns the paths written, in order.
+
+  Raises:
+    FileNotFoundError: a missing video, folder or camera CSV (named, before
+      anything is computed).
+    ValueError: a video that cannot be decoded (the takes before it stay
+      written).
+  """
+  from egokin.observe import video as video_lib  # pylint: disable=import-outside-toplevel
+  files = video_lib.list_videos(videos)
+  stems = [os.path.splitext(os.path.basename(v))[0] for v in files]
+  cams = [None] * len(files)
+  if camera_dir is not None:
+    cams = [os.path.join(camera_dir, s + ".csv") for s in stems]
+    missing = [c for c in cams if not os.path.isfile(c)]
+    if missing:
+      raise FileNotFoundError(f"{camera_dir}: no camera track "
+                              f"{', '.join(map(os.path.basename, missing))} "
+                              "for the video of the same name")
+  outs = [os.path.join(out_dir, s + ".npz") for s in stems]
+  for video, cam, out in tqdm.tqdm(list(zip(files, cams, outs)),
+                                   desc="features", unit="video",
+                                   disable=not progress):
+    write_video_features(encoder, video, out, cam, cache_dir)
+  return outs
 
 
 def write_dataset_features(dataset_dir: str, encoder: Encoder,

@@ -38,6 +38,8 @@ import numpy as np
 from egokin.io import new_file_mode
 
 FPS = 30.0
+# What `list_videos` takes from a folder (lower-case extensions).
+VIDEO_EXTENSIONS = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,6 +213,36 @@ def read_video_indexed(path: str | os.PathLike,
   return IndexedVideo(np.stack([f for _, _, f in rows], 0),
                       np.array([i for i, _, _ in rows], np.int64),
                       np.array([t for _, t, _ in rows], np.float64), rate)
+
+
+def list_videos(paths) -> list[str]:
+  """Video files of `paths` (files, and folders for the files in them with
+  a `VIDEO_EXTENSIONS` extension, sorted), in order.
+
+  Raises:
+    FileNotFoundError: a path that does not exist.
+    ValueError: a folder without videos, or two videos of the same file name
+      stem (their outputs would collide).
+  """
+  out = []
+  for p in map(os.fspath, paths):
+    if os.path.isdir(p):
+      found = sorted(os.path.join(p, n) for n in os.listdir(p)
+                     if n.lower().endswith(VIDEO_EXTENSIONS))
+      if not found:
+        raise ValueError(f"{p}: no video file ({', '.join(VIDEO_EXTENSIONS)})")
+      out.extend(found)
+    elif os.path.exists(p):
+      out.append(p)
+    else:
+      raise FileNotFoundError(f"{p}: no such video file or folder")
+  stems = {}
+  for v in out:
+    stem = os.path.splitext(os.path.basename(v))[0]
+    if stem in stems:
+      raise ValueError(f"{stems[stem]} and {v}: two videos named {stem!r}")
+    stems[stem] = v
+  return out
 
 
 def video_info(path: str | os.PathLike) -> VideoInfo:
