@@ -100,11 +100,16 @@ def test_synth_video_writes_decodable_mp4s(gl, rest_qpos, tmp_path):
   assert not [f for f in os.listdir(out) if f.endswith(".tmp.mp4")]
   # The push box (free joint) follows obj_pose.
   args = parser.parse_args(["video", "--motions", str(lib_path), "--out",
-                            str(out), "--size", "64"])
+                            str(out), "--size", "48x32"])
   assert args.func(args) == 0
   cap = cv2.VideoCapture(str(out / "push-03.mp4"))
   assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 5
+  ok, frame = cap.read()
+  assert ok and frame.shape == (32, 48, 3)  # width x height
   cap.release()
+  for bad in ("0", "48x", "4x8x2", "big"):
+    with pytest.raises(argparse.ArgumentTypeError, match="WxH"):
+      video_cmd.image_size(bad)
   take = render.takes_from_library(library.load(str(lib_path)))[2]
   scene = render.build_take_scene(take)
   import mujoco

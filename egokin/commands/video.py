@@ -1,6 +1,7 @@
 """`egokin synth video`: render head-camera videos of a motion library.
 
-    egokin synth video --motions LIB.npz --out DIR [--size 64] [--preview]
+    egokin synth video --motions LIB.npz --out DIR [--size 64 | --size WxH]
+                       [--preview]
                        [--limit N] [--domain mocap|real] [--seed S]
 
 Writes DIR/<take>.mp4 (egocentric, 30 fps), DIR/<take>_third.mp4 with
@@ -24,6 +25,20 @@ def take_seed(seed: int, index: int) -> int:
   return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
+def image_size(text: str) -> tuple[int, int]:
+  """(width, height) of "N" (a square) or "WxH", both positive (argparse
+  type of --size)."""
+  parts = text.lower().split("x")
+  try:
+    w, h = (int(parts[0]),) * 2 if len(parts) == 1 else map(int, parts)
+  except ValueError:
+    w = h = 0
+  if len(parts) > 2 or w <= 0 or h <= 0:
+    raise argparse.ArgumentTypeError(
+        f"{text!r}: expected a positive size N (square) or WxH, e.g. 320x240")
+  return w, h
+
+
 def _run(args: argparse.Namespace) -> int:
   # pylint: disable=import-outside-toplevel
   import tqdm
@@ -33,8 +48,7 @@ def _run(args: argparse.Namespace) -> int:
   from egokin.observe import render
   # pylint: enable=import-outside-toplevel
 
-  if args.size <= 0:
-    raise ValueError(f"--size must be positive, got {args.size}")
+  width, height = args.size
   if args.limit is not None and args.limit <= 0:
     raise ValueError(f"--limit must be positive, got {args.limit}")
   render.palette(args.domain)
@@ -50,13 +64,13 @@ def _run(args: argparse.Namespace) -> int:
   for i, take in enumerate(tqdm.tqdm(takes, desc="rendering", unit="take")):
     records.append(render.write_take_videos(
         take, args.out, seed=take_seed(args.seed, i), domain=args.domain,
-        width=args.size, height=args.size, preview=args.preview))
+        width=width, height=height, preview=args.preview))
   atomic_write_json(os.path.join(args.out, "videos.json"),
                     {"motions": os.path.abspath(args.motions),
                      "domain": args.domain, "seed": args.seed,
                      "takes": records})
   print(f"wrote {len(records)} video{'s' if len(records) != 1 else ''} "
-        f"({args.size}x{args.size}, 30 fps) to {args.out}")
+        f"({width}x{height}, 30 fps) to {args.out}")
   return 0
 
 
@@ -67,8 +81,9 @@ def add_video_parser(synth_subparsers) -> argparse.ArgumentParser:
   p.add_argument("--motions", required=True,
                  help="motion library .npz (egokin.motion.library.save)")
   p.add_argument("--out", required=True, help="output directory")
-  p.add_argument("--size", type=int, default=224,
-                 help="square image size in pixels (default 224)")
+  p.add_argument("--size", type=image_size, default=(224, 224),
+                 metavar="N|WxH", help="image size in pixels: N for a "
+                 "square, or width x height (default 224)")
   p.add_argument("--preview", action="store_true",
                  help="also write a third-person preview <take>_third.mp4")
   p.add_argument("--limit", type=int, default=None,
