@@ -13,8 +13,9 @@
 # carried in as ${RUN_IN}aa, ab, ... (a last call's PACK/dyna_run.tgz.part-*)
 # is unpacked to RUN first. SETS: extra `--set KEY=VALUE` words (default
 # objects=["chair"], the walk + sit scope of the shipped controller). With
-# PACK set, writes PACK/kinpoly_dyna/ (`egokin export kinpoly`) and RUN as
-# PACK/dyna_run.tgz.part-* (15 MB pieces). Unpack with
+# PACK set, writes PACK/kinpoly_dyna/ (`egokin export kinpoly`) and RUN
+# with its newest checkpoint as PACK/dyna_run.tgz.part-* (15 MB pieces).
+# DATA may be PKL,meta=FILE (the pickle's train split trains). Unpack with
 #   cat dyna_run.tgz.part-* | tar xzf - -C DIR
 set -euo pipefail
 DATA=${DATA:?set DATA}
@@ -38,7 +39,14 @@ if [ -n "${PACK:-}" ]; then
   mkdir -p "$PACK"
   python3 -m egokin.cli export kinpoly --run "$RUN" --out "$PACK/kinpoly_dyna" \
     || true
-  tar czf - -C "$(dirname "$RUN")" "$(basename "$RUN")" \
+  # The newest checkpoint only: the device tool returns at most 8 files of
+  # 16 MiB (the export's 3 and the run's pieces).
+  newest=$(ls -d "$RUN"/ckpt_* | sed 's/.*ckpt_//' | sort -n | tail -1)
+  excl=()
+  for c in "$RUN"/ckpt_*; do
+    [ "${c##*ckpt_}" = "$newest" ] || excl+=(--exclude "$(basename "$RUN")/$(basename "$c")")
+  done
+  tar czf - -C "$(dirname "$RUN")" "${excl[@]}" "$(basename "$RUN")" \
     | split -b 15m - "$PACK/dyna_run.tgz.part-"
   ls -la "$PACK"
 fi
