@@ -135,23 +135,24 @@ def iter_video_indexed(path: str | os.PathLike,
 
   def frames():
     k = 0  # next output frame
+
+    def emit(src, until):  # the outputs at or before `until` are `src`
+      nonlocal k
+      out = None
+      while _at_or_before(k / fps, until):
+        out = convert(src[2]) if out is None else out
+        yield src[0], src[1], out
+        k += 1
+
     prev = None  # (index, time, decoded frame) of the last source frame
     try:
-      for i, t, frame in _source_frames(cap, rate, stamped):
-        if prev is not None:  # outputs nearer prev than this frame
-          out = None
-          while _at_or_before(k / fps, 0.5 * (prev[1] + t)):
-            out = convert(prev[2]) if out is None else out
-            yield prev[0], prev[1], out
-            k += 1
-        prev = (i, t, frame)
+      for cur in _source_frames(cap, rate, stamped):
+        if prev is not None:  # the outputs nearer prev than cur
+          yield from emit(prev, 0.5 * (prev[1] + cur[1]))
+        prev = cur
       if prev is None:
         raise ValueError(f"{name}: the video holds no decodable frame")
-      out = None  # up to half a source interval past the last frame
-      while _at_or_before(k / fps, prev[1] + 0.5 / rate):
-        out = convert(prev[2]) if out is None else out
-        yield prev[0], prev[1], out
-        k += 1
+      yield from emit(prev, prev[1] + 0.5 / rate)  # half an interval past
     finally:
       cap.release()
 
@@ -168,19 +169,18 @@ def _source_frames(cap: cv2.VideoCapture, rate: float, stamped: bool):
   """(index, seconds after the first frame, BGR frame) of each decoded
   frame: the container's timestamp where it increases, else the last time
   plus 1 / rate."""
-  i, t0, last = 0, None, None
+  i, t0, last = 0, 0.0, None
   while True:
     ok, frame = cap.read()
     if not ok:
       return
     t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0 if stamped else i / rate
-    if t0 is None:
-      t0 = t if np.isfinite(t) else 0.0
-    t = t - t0
-    if last is not None and not (np.isfinite(t) and t > last):
-      t = last + 1.0 / rate
-    elif last is None:
-      t = 0.0
+    if last is None:
+      t0, t = (t if np.isfinite(t) else 0.0), 0.0
+    else:
+      t -= t0
+      if not (np.isfinite(t) and t > last):
+        t = last + 1.0 / rate
     yield i, t, frame
     last, i = t, i + 1
 
