@@ -425,6 +425,12 @@ def test_dataset_features_and_export(trained_run, tiny_dataset, tmp_path):
   path = extract.write_dataset_features(tiny_dataset, enc, progress=False)
   ds, manifest = dataset.load_dataset(tiny_dataset)
   assert manifest.features == path
+  os.remove(path)  # and through the command
+  args = _features_parser().parse_args(["features", "--dataset", tiny_dataset,
+                                        "--checkpoint", exported])
+  assert args.func(args) == 0
+  ds, manifest = dataset.load_dataset(tiny_dataset)
+  assert manifest.features == path and os.path.isfile(path)
   for take in ds.takes.values():
     assert take["of_features"].shape == (take["qpos"].shape[0], 512)
 

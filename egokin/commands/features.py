@@ -73,7 +73,7 @@ def _features(args: argparse.Namespace) -> int:
     raise ValueError("--out is required with a VIDEO (take.npz, or a folder "
                      "for several videos or a folder of them)")
   batch = len(args.video) > 1 or any(os.path.isdir(v) for v in args.video)
-  if not batch and not os.path.exists(args.video[0]):
+  if args.video and not batch and not os.path.exists(args.video[0]):
     raise FileNotFoundError(f"{args.video[0]}: no such video file")
   if batch and args.camera is not None and not os.path.isdir(args.camera):
     raise ValueError(f"--camera {args.camera}: with several videos, a folder "
