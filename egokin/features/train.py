@@ -730,8 +730,9 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, split: str = "test",
 # Checkpoints.
 
 
-def _manager(run_dir: str, config: FeatureConfig | None = None
-             ) -> ocp.CheckpointManager:
+def checkpoint_manager(run_dir: str, config: FeatureConfig | None = None
+                       ) -> ocp.CheckpointManager:
+  """The orbax manager of run_dir/checkpoints (keeping config.max_to_keep)."""
   keep = None if config is None else config.max_to_keep
   return ocp.CheckpointManager(
       os.path.abspath(os.path.join(run_dir, CHECKPOINT_DIR)),
@@ -748,6 +749,14 @@ def latest_step(run_dir: str) -> int | None:
   return max(steps) if steps else None
 
 
+def checkpoint_abstract(run_dir: str, step: int):
+  """The saved tree of run_dir/checkpoints/<step> as shape structs on the
+  local device: the template of a restore without one, so a checkpoint
+  written on a GPU restores on a CPU (`checkpoint.saved_abstract`)."""
+  return saved_abstract(os.path.join(run_dir, CHECKPOINT_DIR, str(step),
+                                     "default"))
+
+
 def _stats_tree(stats: Stats) -> dict[str, np.ndarray]:
   return {k: np.asarray(v, np.float32) for k, v in stats._asdict().items()}
 
@@ -757,7 +766,7 @@ def save_checkpoint(run_dir: str, config: FeatureConfig,
   """Saves state (+ stats) as checkpoints/<step>/ and config.json beside."""
   step = int(state["step"])
   save_config(os.path.join(run_dir, CONFIG_FILE), config)
-  mgr = _manager(run_dir, config)
+  mgr = checkpoint_manager(run_dir, config)
   mgr.save(step, args=ocp.args.StandardSave(
       {**dict(state), "stats": _stats_tree(stats)}), force=True)
   mgr.wait_until_finished()
@@ -782,10 +791,10 @@ def restore_checkpoint(run_dir: str, target: Mapping[str, Any] | None = None,
   if step is None:
     raise FileNotFoundError(f"{run_dir}: no checkpoint in "
                             f"{os.path.join(run_dir, CHECKPOINT_DIR)}")
-  mgr = _manager(run_dir)
+  mgr = checkpoint_manager(run_dir)
   if target is None:
-    raw = mgr.restore(step, args=ocp.args.StandardRestore(saved_abstract(
-        os.path.join(run_dir, CHECKPOINT_DIR, str(step), "default"))))
+    raw = mgr.restore(step, args=ocp.args.StandardRestore(
+        checkpoint_abstract(run_dir, step)))
   else:
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct,
                             {**dict(target), "stats": _stats_tree(
@@ -807,7 +816,8 @@ def export_checkpoint(run_dir: str, out_dir: str,
   run's checkpoint to out_dir, with config.json (and eval.json if any)."""
   config = load_config(os.path.join(run_dir, CONFIG_FILE))
   raw = restore_checkpoint(run_dir, step=step)
-  mgr = _manager(out_dir, dataclasses.replace(config, max_to_keep=1))
+  mgr = checkpoint_manager(out_dir,
+                           dataclasses.replace(config, max_to_keep=1))
   mgr.save(int(raw["step"]), args=ocp.args.StandardSave(
       {"step": np.asarray(raw["step"]), "params": raw["params"],
        "stats": _stats_tree(raw["stats"])}), force=True)

@@ -59,7 +59,7 @@ from egokin.model import smpl_constants as C
 from egokin.motion.clip import bucket_size
 from egokin.policies import posereg as P
 from egokin.policies.networks import load_named_npz, named_leaves
-from egokin.train.checkpoint import StopRequest, saved_abstract
+from egokin.train.checkpoint import StopRequest
 
 CONFIG_FILE = "config.json"
 EVAL_FILE = "eval.json"
@@ -507,9 +507,9 @@ def restore_checkpoint(run_dir: str, target: Mapping[str, Any] | None = None,
   if step is None:
     raise FileNotFoundError(f"{run_dir}: no checkpoint under "
                             f"{os.path.join(run_dir, 'checkpoints')}")
-  mgr = features_train._manager(run_dir)  # pylint: disable=protected-access
-  args = (ocp.args.StandardRestore(saved_abstract(os.path.join(
-      run_dir, features_train.CHECKPOINT_DIR, str(step), "default")))
+  mgr = features_train.checkpoint_manager(run_dir)
+  args = (ocp.args.StandardRestore(
+      features_train.checkpoint_abstract(run_dir, step))
           if target is None else
           ocp.args.StandardRestore(jax.tree.map(
               ocp.utils.to_shape_dtype_struct, dict(target))))
