@@ -336,6 +336,8 @@ def test_config_round_trip_and_errors():
   assert cfg.batch_size == 32
   with pytest.raises(ValueError, match="divisible"):
     kdyna.DynaTrainConfig(num_envs=3, unroll_length=1, num_minibatches=2)
+  with pytest.raises(ValueError, match="target_kl"):
+    kdyna.DynaTrainConfig(target_kl=-0.1)
   # The CPU run config parses (C MuJoCo physics, the chair alone).
   import os  # pylint: disable=import-outside-toplevel
   from egokin import config_json  # pylint: disable=import-outside-toplevel
@@ -369,6 +371,8 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   assert all(np.isfinite(v) for k, v in m.items()
              if not k.startswith("episode/")), m
   assert 0.0 <= m["env/reward/head_position"] <= 1.0
+  # target_kl 0 (off): every PPO step taken; the KL of the steps is logged.
+  assert m["ppo/sgd_steps"] == 1.0 and m["ppo/kl"] >= 0.0
   moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
                        ts_full.params["step"], params["step"])
   assert max(jax.tree.leaves(moved)) > 0.0

@@ -353,3 +353,28 @@ def test_target_kl_skips_the_remaining_sgd_steps():
   assert taken == {0.0: 1.0, 1e-12: 0.25, 1e6: 1.0}
   with pytest.raises(ValueError, match="target_kl"):
     PPOConfig(**base, target_kl=-1.0)
+
+
+def test_kl_early_stop_keeps_the_carry_from_the_first_step_over_target():
+  """A counter whose KL metric is 0.1 x its value: with target 0.25 the
+  steps at 0, 1, 2 are taken (KL 0, 0.1, 0.2), the one at 3 (0.3) and
+  every later one keep the carry; target 0 takes all six."""
+  def update(c, x):
+    return c + x, {"ppo/kl": 0.1 * c}
+  xs = jnp.ones(6)
+  for target, want, steps in ((0.25, 3.0, [1, 1, 1, 0, 0, 0]),
+                              (0.0, 6.0, [1] * 6)):
+    (c, stopped), m = jax.lax.scan(ppo.kl_early_stop(update, target),
+                                   (jnp.float32(0.0), jnp.zeros((), bool)),
+                                   xs)
+    assert float(c) == want and bool(stopped) == (target > 0)
+    np.testing.assert_array_equal(np.asarray(m["ppo/sgd_steps"]), steps)
+
+
+def test_fixed_sigma_kl_hand_value():
+  """Means differing by (0.1, 0.2) at sigma e^-1: KL = (0.01 + 0.04) e^2 / 2;
+  a masked-out sample does not count."""
+  old = jnp.zeros((2, 2))
+  new = jnp.array([[0.1, 0.2], [5.0, 5.0]])
+  kl = ppo.fixed_sigma_kl(new, old, -1.0, jnp.array([1.0, 0.0]))
+  np.testing.assert_allclose(float(kl), 0.05 * np.e ** 2 / 2, rtol=1e-6)

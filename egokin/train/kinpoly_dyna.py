@@ -43,6 +43,7 @@ from egokin.train import kinpoly_data as kd
 from egokin.train import kinpoly_sl
 from egokin.train.ppo import (compute_episode_stats, compute_gae,
                               compute_policy_loss, compute_value_loss,
+                              fixed_sigma_kl, kl_early_stop,
                               normalize_advantages)
 
 
@@ -61,6 +62,10 @@ class DynaTrainConfig:
   gamma: float = 0.95
   lam: float = 0.95
   clip_eps: float = 0.2
+  # > 0: an iteration's PPO steps stop at the first minibatch whose KL from
+  # the rollout's policy (`ppo/kl`) exceeds this, as the UHC's PPOConfig
+  # (`ppo.kl_early_stop`); 0 (FACTS, every shipped run): all epochs run.
+  target_kl: float = 0.0
   log_std: float = -3.2
   policy_lr: float = 1e-5
   value_lr: float = 3e-4
@@ -95,6 +100,9 @@ class DynaTrainConfig:
     if (self.num_envs * self.unroll_length) % self.num_minibatches:
       raise ValueError("DynaTrainConfig: num_envs * unroll_length must be "
                        "divisible by num_minibatches")
+    if self.target_kl < 0:
+      raise ValueError("DynaTrainConfig.target_kl must be >= 0 (0: off), "
+                       f"got {self.target_kl}")
     if self.sl_epochs < 0 or self.eval_every < 0 or self.ppo_epochs < 0:
       raise ValueError("DynaTrainConfig: ppo_epochs, sl_epochs and "
                        "eval_every must be >= 0")
@@ -290,9 +298,10 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
     pg, m = compute_policy_loss(logp, mb["log_prob"], adv, mb["mask"],
                                 cfg.clip_eps)
     vl = compute_value_loss(value(vp, mb["obs"]), mb["target"], mb["mask"])
+    kl = fixed_sigma_kl(mean, mb["old_mean"], cfg.log_std, mb["mask"])
     return pg + vl, {"loss/policy": pg, "loss/value": vl,
                      "ppo/clip_frac": m["clip_frac"],
-                     "ppo/approx_kl": m["approx_kl"]}
+                     "ppo/approx_kl": m["approx_kl"], "ppo/kl": kl}
 
   def epochs(fn, carry, batch, key, n_epochs):
     n = cfg.batch_size
@@ -355,9 +364,12 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
              "mask": flat(1.0 - traj.truncation), "qpos": flat(traj.qpos),
              "gt_now": flat(traj.gt_now), "gt_next": flat(traj.gt_next)}
     if cfg.ppo_epochs:  # 0: the "supervised part only" ablation (Table 2)
-      (step_params, vp, o_p, o_v, _), ppo_m = epochs(
-          ppo_mb, (ts.params["step"], ts.value_params, ts.opt_policy,
-                   ts.opt_value, ts.params), batch, k_ppo, cfg.ppo_epochs)
+      # The rollout policy's means, for each step's KL (`ppo/kl`).
+      batch["old_mean"] = step_v(ts.params, batch["carry"], batch["obs"])[1]
+      ((step_params, vp, o_p, o_v, _), _), ppo_m = epochs(
+          kl_early_stop(ppo_mb, cfg.target_kl),
+          ((ts.params["step"], ts.value_params, ts.opt_policy, ts.opt_value,
+            ts.params), jnp.zeros((), bool)), batch, k_ppo, cfg.ppo_epochs)
     else:
       step_params, vp, o_p, o_v, ppo_m = (ts.params["step"], ts.value_params,
                                           ts.opt_policy, ts.opt_value, {})

@@ -117,6 +117,39 @@ def compute_policy_loss(log_prob: jnp.ndarray, old_log_prob: jnp.ndarray,
                 "approx_kl": approx_kl}
 
 
+def kl_early_stop(update: Callable, target_kl: float,
+                  kl_key: str = "ppo/kl") -> Callable:
+  """A PPO SGD step (carry, xs) -> (carry, metrics) with early stopping.
+
+  The returned step's carry is (carry, stopped); start a scan of it with
+  stopped = False. metrics[kl_key] must be the policy's KL from the
+  rollout's on the step's minibatch, before the step. With target_kl > 0,
+  once that exceeds target_kl the step and every later one of the scan keep
+  the carry (params and optimiser state) as it was. "ppo/sgd_steps" (1 or 0
+  per step; its mean over the scan is the share taken) joins the metrics.
+  """
+  def step(carry_stopped, xs):
+    carry, stopped = carry_stopped
+    new, metrics = update(carry, xs)
+    if target_kl > 0.0:
+      stopped = stopped | (metrics[kl_key] > target_kl)
+      new = jax.tree.map(lambda old, n: jnp.where(stopped, old, n), carry,
+                         new)
+    return (new, stopped), {
+        **metrics, "ppo/sgd_steps": 1.0 - stopped.astype(jnp.float32)}
+  return step
+
+
+def fixed_sigma_kl(mean: jnp.ndarray, old_mean: jnp.ndarray, log_std,
+                   mask: jnp.ndarray) -> jnp.ndarray:
+  """KL(rollout policy || current) of means (N, D), averaged over the
+  samples with mask (N,) 1: exact for Gaussians of one fixed sigma,
+  sum_d (mu - mu_old)^2 / (2 sigma^2). No gradient flows through it."""
+  kl = jnp.sum(jnp.square(jax.lax.stop_gradient(mean) - old_mean), -1) \
+      * 0.5 * jnp.exp(-2.0 * log_std)
+  return _masked_mean(kl, mask)
+
+
 def compute_value_loss(values: jnp.ndarray, targets: jnp.ndarray,
                        mask: jnp.ndarray, old_values: jnp.ndarray | None = None,
                        clip_eps: float = 0.0) -> jnp.ndarray:
@@ -311,11 +344,8 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
         value_clip_eps=cfg.value_clip_eps,
         value_loss_coef=cfg.value_loss_coef,
         normalize_adv=cfg.normalize_advantages, axis_name=axis_name)
-    # KL(rollout policy || current) per sample: exact for Gaussians of one
-    # fixed sigma, sum_d (mu - mu_old)^2 / (2 sigma^2).
-    kl = jnp.sum(jnp.square(jax.lax.stop_gradient(mean) - old_mean), -1) \
-        * 0.5 * jnp.exp(-2.0 * networks.log_std)
-    return loss, dict(metrics, **{"ppo/kl": _masked_mean(kl, mb.mask)})
+    kl = fixed_sigma_kl(mean, old_mean, networks.log_std, mb.mask)
+    return loss, dict(metrics, **{"ppo/kl": kl})
 
   grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
@@ -326,7 +356,7 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
         params, normalize_obs(cfg, normaliser, batch.obs))
 
     def sgd_step(carry, xs):
-      params, opt_state, stopped = carry
+      params, opt_state = carry
       mb, old_mean = xs
       (_, metrics), grads = grad_fn(params, mb, old_mean, normaliser)
       local_norms = {}
@@ -334,22 +364,17 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
         local_norms = {f"grad_norm_local/{k}": optax.global_norm(g)
                        for k, g in grads.items()}
         grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
-      # target_kl > 0: once the policy has moved that far from the rollout's
-      # (this minibatch's KL, before the step), the iteration's remaining
-      # steps are skipped (params and optimiser state kept).
-      updates, new_opt = optimizer.update(grads, opt_state, params)
-      new_params = optax.apply_updates(params, updates)
-      if target_kl > 0.0:
-        stopped = stopped | (metrics["ppo/kl"] > target_kl)
-        keep = lambda old, new: jnp.where(stopped, old, new)  # noqa: E731
-        new_params = jax.tree.map(keep, params, new_params)
-        new_opt = jax.tree.map(keep, opt_state, new_opt)
-      params, opt_state = new_params, new_opt
+      updates, opt_state = optimizer.update(grads, opt_state, params)
+      params = optax.apply_updates(params, updates)
       metrics = dict(metrics,
                      **{f"grad_norm/{k}": optax.global_norm(g)
-                        for k, g in grads.items()}, **local_norms,
-                     **{"ppo/sgd_steps": 1.0 - stopped.astype(jnp.float32)})
-      return (params, opt_state, stopped), metrics
+                        for k, g in grads.items()}, **local_norms)
+      return (params, opt_state), metrics
+
+    # target_kl > 0: once the policy has moved that far from the rollout's
+    # (a minibatch's KL, before its step), the iteration's remaining steps
+    # are skipped (params and optimiser state kept).
+    gated_step = kl_early_stop(sgd_step, target_kl)
 
     def epoch(carry, k):
       n = batch.mask.shape[0]
@@ -357,10 +382,10 @@ def make_update(networks: PPONetworks, optimizer, cfg: PPOConfig,
       shuffled = jax.tree.map(
           lambda x: x[perm].reshape((num_mb, n // num_mb) + x.shape[1:]),
           (batch, old_means))
-      return jax.lax.scan(sgd_step, carry, shuffled)
+      return jax.lax.scan(gated_step, carry, shuffled)
 
-    (params, opt_state, _), metrics = jax.lax.scan(
-        epoch, (params, opt_state, jnp.zeros((), bool)),
+    ((params, opt_state), _), metrics = jax.lax.scan(
+        epoch, ((params, opt_state), jnp.zeros((), bool)),
         jax.random.split(key, cfg.num_epochs))
     return params, opt_state, jax.tree.map(jnp.mean, metrics)
 
