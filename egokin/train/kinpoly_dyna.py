@@ -152,6 +152,7 @@ class DynaTransition:
   obs: jnp.ndarray  # (T, B, D_c) c_t
   carry: jnp.ndarray  # (T, B, H) GRU state before step t
   action: jnp.ndarray  # (T, B, 82)
+  mean: jnp.ndarray  # (T, B, 82) the rollout policy's mean action
   log_prob: jnp.ndarray
   reward: jnp.ndarray
   done: jnp.ndarray
@@ -279,7 +280,8 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
       s2 = env_step(s, a, starts)
       h0 = policy.initial_carry(ts.params)
       h_new = jnp.where(s2.done[:, None] > 0, h0[None], h_new)
-      tr = DynaTransition(obs=s.obs, carry=h, action=a, log_prob=logp,
+      tr = DynaTransition(obs=s.obs, carry=h, action=a, mean=mean,
+                          log_prob=logp,
                           reward=s2.reward, done=s2.done,
                           truncation=s2.info["truncation"],
                           qpos=s.data.qpos[:, :C.NQ],
@@ -364,8 +366,7 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
              "mask": flat(1.0 - traj.truncation), "qpos": flat(traj.qpos),
              "gt_now": flat(traj.gt_now), "gt_next": flat(traj.gt_next)}
     if cfg.ppo_epochs:  # 0: the "supervised part only" ablation (Table 2)
-      # The rollout policy's means, for each step's KL (`ppo/kl`).
-      batch["old_mean"] = step_v(ts.params, batch["carry"], batch["obs"])[1]
+      batch["old_mean"] = flat(traj.mean)  # for each step's KL (`ppo/kl`)
       ((step_params, vp, o_p, o_v, _), _), ppo_m = epochs(
           kl_early_stop(ppo_mb, cfg.target_kl),
           ((ts.params["step"], ts.value_params, ts.opt_policy, ts.opt_value,
