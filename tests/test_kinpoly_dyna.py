@@ -347,6 +347,23 @@ def test_config_round_trip_and_errors():
   assert cpu.env_config().backend == "mujoco"
 
 
+def test_closed_loop_survival_hand_values():
+  """Frames up and takes without a fall, against hand counts and
+  `estimate.first_fall` (the NumPy rule of the reports) per take."""
+  from egokin import estimate
+  h = np.array([[1.6, 1.5, 1.4, 1.5, 0.2],   # length 4: the 0.2 is past it
+                [1.6, 0.4, 1.6, 1.6, 1.6],   # falls at 1
+                [1.6, 1.6, np.nan, 1.6, 1.6],  # diverged at 2: a fall
+                [0.49, 1.6, 1.6, 1.6, 1.6]], np.float32)  # falls at 0
+  lengths = np.array([4, 5, 5, 3], np.int32)
+  got = kdyna.closed_loop_survival(jnp.asarray(h), jnp.asarray(lengths))
+  assert float(got["eval/frames_up"]) == pytest.approx((4 + 1 + 2 + 0) / 17)
+  assert float(got["eval/no_fall"]) == pytest.approx(0.25)
+  up = [n if estimate.first_fall(r[:n]) is None else estimate.first_fall(r[:n])
+        for r, n in zip(h, lengths)]
+  assert float(got["eval/frames_up"]) == pytest.approx(sum(up) / 17)
+
+
 @pytest.mark.slow
 def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   """One Alg. 2 iteration (finite metrics, params move), exact resume, and
@@ -365,8 +382,30 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   make = lambda: kdyna.make_train_state(jax.random.PRNGKey(0), env, policy,  # noqa: E731
                                         params, cfg)
   quiet = lambda i, m: None  # noqa: E731
-  ts_full, hist_full = train(env, cfg, str(tmp_path / "a"), progress_fn=quiet,
-                             train_step=step, make_state=make)
+  # The held-out evaluation (here on the training takes) after iteration 2.
+  holdout = kdyna.make_holdout_eval(env, policy, data)
+  cfg_eval = cfg.__class__(**{**cfg.__dict__, "eval_every": 2})
+  ts_full, hist_full = train(env, cfg_eval, str(tmp_path / "a"),
+                             progress_fn=quiet, train_step=step,
+                             make_state=make,
+                             evaluate_fn=lambda ts, k: holdout(ts.params))
+  assert "eval/frames_up" not in hist_full[0][1]
+  ev = hist_full[1][1]
+  # It is `closed_loop_survival` of the batch estimator's closed loop from
+  # pi_init's first state, checked here with the NumPy fall rule.
+  q0, v0 = kdyna.init_start_states(policy, ts_full.params,
+                                   kd.whole_takes(data))
+  models = estimate.Models(policy=policy, params=None, uhc=uhc, source={})
+  n_max = int(np.max(data.length))
+  sim, _ = estimate.make_batch_estimator(env, models, n_max - 1)(
+      ts_full.params, jnp.arange(2), q0, v0)
+  heights = estimate.head_heights(np.asarray(sim))
+  up = [n if estimate.first_fall(hh[:n]) is None else estimate.first_fall(hh[:n])
+        for hh, n in zip(heights, np.asarray(data.length))]
+  assert ev["eval/frames_up"] == pytest.approx(
+      sum(up) / int(np.sum(data.length)), abs=1e-6)
+  assert ev["eval/no_fall"] == pytest.approx(
+      np.mean([u == n for u, n in zip(up, np.asarray(data.length))]))
   m = hist_full[0][1]
   assert all(np.isfinite(v) for k, v in m.items()
              if not k.startswith("episode/")), m
@@ -387,7 +426,7 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   atomic_write_json(str(tmp_path / "a" / "dyna.json"),
                     {"kinpoly_sl": sl_cfg.to_dict()})
   _, loaded, loaded_sl, loaded_cfg = kdyna.load_dyna(str(tmp_path / "a"))
-  assert loaded_cfg == cfg and loaded_sl == sl_cfg
+  assert loaded_cfg == cfg_eval and loaded_sl == sl_cfg
   want, got = jax.tree.leaves(ts_full.params), jax.tree.leaves(loaded)
   assert len(want) == len(got)
   for a, b in zip(want, got):

@@ -64,7 +64,8 @@ class DynaTrainConfig:
   clip_eps: float = 0.2
   # > 0: an iteration's PPO steps stop at the first minibatch whose KL from
   # the rollout's policy (`ppo/kl`) exceeds this, as the UHC's PPOConfig
-  # (`ppo.kl_early_stop`); 0 (FACTS, every shipped run): all epochs run.
+  # (`ppo.kl_early_stop`); 0 (FACTS): all epochs run. The shipped
+  # assets/kinpoly/dyna ran with 0.02 (docs/KINPOLY.md).
   target_kl: float = 0.0
   log_std: float = -3.2
   policy_lr: float = 1e-5
@@ -88,6 +89,9 @@ class DynaTrainConfig:
   total_iterations: int = 500
   checkpoint_every: int = 25
   keep_checkpoints: int = 2
+  # > 0: every eval_every iterations, the closed loop on the dataset's
+  # held-out (test) takes (`make_holdout_eval`: eval/frames_up,
+  # eval/no_fall); 0: none.
   eval_every: int = 0
 
   def __post_init__(self):
@@ -204,6 +208,55 @@ def init_start_states(policy, params, windows: kd.Windows):
   q0, v0 = jax.vmap(policy.initial_state, (None, 0, 0))(
       params, windows.inputs, windows.mask)
   return jax.lax.stop_gradient(q0), jax.lax.stop_gradient(v0)
+
+
+def closed_loop_survival(head_height: jnp.ndarray, lengths: jnp.ndarray
+                         ) -> dict[str, jnp.ndarray]:
+  """Survival of K simulated takes from their head heights (K, T) and
+  lengths (K,) (frames past a take's length are ignored): a take falls at
+  its first frame whose head is below `estimate.FALL_HEAD_HEIGHT` or not
+  finite (`estimate.first_fall`). {"eval/frames_up": frames before each
+  take's fall (its length without one) over all frames, "eval/no_fall":
+  the share of takes without a fall} (what
+  experiments/closed_loop_survival.py prints)."""
+  from egokin.estimate import FALL_HEAD_HEIGHT  # pylint: disable=import-outside-toplevel
+  t = jnp.arange(head_height.shape[1])
+  valid = t[None, :] < lengths[:, None]
+  low = ~(head_height >= FALL_HEAD_HEIGHT) & valid
+  fell = jnp.any(low, axis=1)
+  up = jnp.where(fell, jnp.argmax(low, axis=1), lengths)
+  return {"eval/frames_up": jnp.sum(up) / jnp.sum(lengths),
+          "eval/no_fall": jnp.mean(1.0 - fell.astype(jnp.float32))}
+
+
+def make_holdout_eval(env: DynaEnv, policy, data: kd.KinData):
+  """evaluate(params) -> `closed_loop_survival` metrics of the policy's
+  mean action closed loop with `env`'s frozen UHC and physics backend on
+  every take of `data` (held-out takes in a `DynaEnv` like `env`), each
+  from pi_init's first pose and velocity over the whole take, as at test
+  time (`estimate.make_batch_estimator`, jitted; `estimate_take` is its C
+  MuJoCo twin)."""
+  from egokin import estimate  # pylint: disable=import-outside-toplevel
+  from egokin import kinematics  # pylint: disable=import-outside-toplevel
+  from egokin.envs.dyna import from_kin_data  # pylint: disable=import-outside-toplevel
+  lib, inputs = from_kin_data(data)
+  held = DynaEnv(lib, inputs, env.uhc, env.kin_cfg, env.cfg)
+  whole = kd.whole_takes(data)
+  lengths = jnp.asarray(data.length, jnp.int32)
+  steps = int(whole.mask.shape[1]) - 1
+  run = estimate.make_batch_estimator(
+      held, estimate.Models(policy=policy, params=None, uhc=env.uhc,
+                            source={}), steps)
+  clips = jnp.arange(lengths.shape[0])
+
+  @jax.jit
+  def evaluate(params):
+    q0, v0 = init_start_states(policy, params, whole)
+    qpos, _ = run(params, clips, q0, v0)
+    pos, _ = kinematics.forward_kinematics(qpos)
+    return closed_loop_survival(pos[..., C.HEAD_ID, 2], lengths)
+
+  return evaluate
 
 
 def make_value(cfg: DynaTrainConfig) -> MLP:
@@ -431,7 +484,9 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
 
   out_dir gets ckpt_<iteration>/ (orbax, resumable exactly), config.json
   (this config), dyna.json (the supervised run, UHC and data it started
-  from), metrics.jsonl and tb/. Returns (state, history) as
+  from), metrics.jsonl and tb/. With cfg.eval_every, every eval_every-th
+  iteration's metrics add the closed loop on the dataset's held-out takes
+  (`make_holdout_eval`). Returns (state, history) as
   `egokin.train.loop.train`.
   """
   import os  # pylint: disable=import-outside-toplevel
@@ -446,12 +501,23 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
       "dataset": str(dataset) if isinstance(dataset, (str, os.PathLike))
       else type(dataset).__name__,
       "takes": list(env.library.names), "kinpoly_sl": sl_cfg.to_dict()})
+  evaluate_fn = None
+  if cfg.eval_every:
+    _, held = kinpoly_sl.load_train_test(dataset, sl_cfg)
+    if held is None:
+      raise ValueError(
+          f"{dataset}: DynaTrainConfig.eval_every={cfg.eval_every} needs "
+          "held-out takes (the dataset's test split, e.g. the meta file's "
+          "\"test\" list); it has none")
+    holdout = make_holdout_eval(env, policy, held)
+    evaluate_fn = lambda ts, _key: holdout(ts.params)  # noqa: E731
   device_data = jax.device_put(jax.tree.map(jnp.asarray, data))
   step = make_train_step(env, policy, cfg, sl_cfg, device_data)
   make_state = lambda: make_train_state(  # noqa: E731
       jax.random.PRNGKey(cfg.seed), env, policy, params, cfg)
   return train(env, cfg, out_dir, resume=resume, progress_fn=progress_fn,
-               train_step=step, make_state=make_state)
+               train_step=step, make_state=make_state,
+               evaluate_fn=evaluate_fn)
 
 
 def load_dyna(run_dir: str):

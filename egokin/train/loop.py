@@ -174,6 +174,7 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
           train_step: Callable | None = None,
           make_state: Callable[[], object] | None = None,
           init: str | None = None,
+          evaluate_fn: Callable[[object, jax.Array], dict] | None = None,
           ) -> tuple[TrainState, list[tuple[int, dict]]]:
   """Trains until cfg.total_iterations iterations are done.
 
@@ -196,6 +197,11 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
       `egokin.train.kinpoly_dyna`); default `make_train_state(key, env,
       cfg)`. Such a cfg needs total_iterations, checkpoint_every,
       keep_checkpoints, eval_every, seed and to_dict().
+    evaluate_fn: (state, key) -> metrics, run after every
+      cfg.eval_every-th iteration (its metrics join that iteration's);
+      default the PPO policy's evaluation (`ppo.make_eval(env, cfg)`).
+      Trainers with their own state (`make_state`) pass theirs (e.g.
+      `kinpoly_dyna.make_holdout_eval`).
     init: a warm start: a run directory whose newest checkpoint (of this
       trainer, any env or config with the same network and observation
       shapes) gives the policy / value params and the observation
@@ -221,7 +227,10 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
                                 make_state, init)
     atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
     step = train_step if train_step is not None else make_train_step(env, cfg)
-    evaluate = make_eval(env, cfg) if cfg.eval_every else None
+    if evaluate_fn is None and cfg.eval_every:
+      ppo_eval = make_eval(env, cfg)
+      evaluate_fn = lambda ts, k: ppo_eval(ts.params, ts.normaliser, k)  # noqa: E731
+    evaluate = evaluate_fn if cfg.eval_every else None
     eval_key = jax.random.PRNGKey(cfg.seed + 1)
     if own_progress:
       progress_fn = DefaultProgress(out_dir, cfg.total_iterations,
@@ -242,7 +251,7 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
         t_last = now
         if evaluate is not None and it % cfg.eval_every == 0:
           metrics = dict(metrics, **evaluate(
-              ts.params, ts.normaliser, jax.random.fold_in(eval_key, it)))
+              ts, jax.random.fold_in(eval_key, it)))
         metrics = _to_host(metrics)
         history.append((it, metrics))
         progress_fn(it, metrics)
