@@ -364,6 +364,23 @@ def test_closed_loop_survival_hand_values():
   assert float(got["eval/frames_up"]) == pytest.approx(sum(up) / 17)
 
 
+def test_perturbed_starts_keep_copy_zero_and_the_root():
+  q0 = jax.random.normal(jax.random.PRNGKey(0), (3, C.NQ))
+  v0 = jax.random.normal(jax.random.PRNGKey(1), (3, C.NV))
+  q, v = kdyna.perturbed_starts(q0, v0, 4, 1e-3, jax.random.PRNGKey(2))
+  assert q.shape == (12, C.NQ) and v.shape == (12, C.NV)
+  q, v, q0, v0 = map(np.asarray, (q, v, q0, v0))
+  np.testing.assert_array_equal(q[:3], q0)  # copy 0: as given
+  np.testing.assert_array_equal(v, np.tile(v0, (4, 1)))
+  d = q.reshape(4, 3, C.NQ) - q0[None]
+  assert np.all(d[:, :, :7] == 0.0)  # the root is kept
+  # The joints of copies 1-3 move by ~1e-3 x N(0, 1) (float32 rounding).
+  assert 0.5e-3 < np.std(d[1:, :, 7:]) < 1.5e-3
+  assert np.all(np.any(np.abs(d[1:, :, 7:]) > 0, axis=-1))
+  with pytest.raises(ValueError, match="eval_repeats"):
+    kdyna.DynaTrainConfig(eval_repeats=0)
+
+
 @pytest.mark.slow
 def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
   """One Alg. 2 iteration (finite metrics, params move), exact resume, and
@@ -406,6 +423,7 @@ def test_train_iteration_resume_and_estimation_backends(setup, tmp_path):
       sum(up) / int(np.sum(data.length)), abs=1e-6)
   assert ev["eval/no_fall"] == pytest.approx(
       np.mean([u == n for u, n in zip(up, np.asarray(data.length))]))
+  assert ev["eval/frames_up_std"] == 0.0  # one run a take
   m = hist_full[0][1]
   assert all(np.isfinite(v) for k, v in m.items()
              if not k.startswith("episode/")), m

@@ -93,6 +93,11 @@ class DynaTrainConfig:
   # held-out (test) takes (`make_holdout_eval`: eval/frames_up,
   # eval/no_fall); 0: none.
   eval_every: int = 0
+  # Each held-out take runs from pi_init's state and eval_repeats - 1 more
+  # times with its joint angles moved by eval_perturb x N(0, 1) rad (the
+  # loop is chaotic: one run of a take is a noisy figure); the means count.
+  eval_repeats: int = 4
+  eval_perturb: float = 1e-6
 
   def __post_init__(self):
     for f in ("num_envs", "unroll_length", "num_minibatches",
@@ -107,6 +112,9 @@ class DynaTrainConfig:
     if self.target_kl < 0:
       raise ValueError("DynaTrainConfig.target_kl must be >= 0 (0: off), "
                        f"got {self.target_kl}")
+    if self.eval_repeats < 1 or self.eval_perturb < 0:
+      raise ValueError("DynaTrainConfig: eval_repeats must be >= 1 and "
+                       "eval_perturb >= 0")
     if self.sl_epochs < 0 or self.eval_every < 0 or self.ppo_epochs < 0:
       raise ValueError("DynaTrainConfig: ppo_epochs, sl_epochs and "
                        "eval_every must be >= 0")
@@ -219,42 +227,80 @@ def closed_loop_survival(head_height: jnp.ndarray, lengths: jnp.ndarray
   take's fall (its length without one) over all frames, "eval/no_fall":
   the share of takes without a fall} (what
   experiments/closed_loop_survival.py prints)."""
+  up = frames_up(head_height, lengths)
+  return {"eval/frames_up": jnp.sum(up) / jnp.sum(lengths),
+          "eval/no_fall": jnp.mean((up == lengths).astype(jnp.float32))}
+
+
+def frames_up(head_height: jnp.ndarray, lengths: jnp.ndarray) -> jnp.ndarray:
+  """(K,) each take's first fall frame, or its length without a fall
+  (`closed_loop_survival`'s rule)."""
   from egokin.estimate import FALL_HEAD_HEIGHT  # pylint: disable=import-outside-toplevel
   t = jnp.arange(head_height.shape[1])
-  valid = t[None, :] < lengths[:, None]
-  low = ~(head_height >= FALL_HEAD_HEIGHT) & valid
-  fell = jnp.any(low, axis=1)
-  up = jnp.where(fell, jnp.argmax(low, axis=1), lengths)
-  return {"eval/frames_up": jnp.sum(up) / jnp.sum(lengths),
-          "eval/no_fall": jnp.mean(1.0 - fell.astype(jnp.float32))}
+  low = ~(head_height >= FALL_HEAD_HEIGHT) & (t[None, :] < lengths[:, None])
+  return jnp.where(jnp.any(low, axis=1), jnp.argmax(low, axis=1), lengths)
 
 
-def make_holdout_eval(env: DynaEnv, policy, data: kd.KinData):
+def perturbed_starts(q0: jnp.ndarray, v0: jnp.ndarray, repeats: int,
+                     perturb: float, key) -> tuple[jnp.ndarray, jnp.ndarray]:
+  """(q0, v0) of K takes (K, 76), (K, 75) tiled `repeats` times (R * K
+  rows, repeat-major): copy 0 as given, each other one with every joint
+  angle (qpos[7:]) moved by `perturb` x N(0, 1) rad; the root and the
+  velocities are kept. The closed loop is chaotic on the sit takes (a
+  1e-6 rad change moves a take's first fall by up to 100 frames,
+  docs/KINPOLY.md), so survival is a mean over such copies."""
+  k = q0.shape[0]
+  noise = perturb * jax.random.normal(key, (repeats, k, q0.shape[1] - 7))
+  noise = noise.at[0].set(0.0)
+  q = jnp.broadcast_to(q0, (repeats,) + q0.shape)
+  q = q.at[..., 7:].add(noise)
+  v = jnp.broadcast_to(v0, (repeats,) + v0.shape)
+  return q.reshape((-1, q0.shape[1])), v.reshape((-1, v0.shape[1]))
+
+
+def make_holdout_eval(env: DynaEnv, policy, data: kd.KinData,
+                      repeats: int = 1, perturb: float = 0.0, seed: int = 0,
+                      per_take: bool = False):
   """evaluate(params) -> `closed_loop_survival` metrics of the policy's
   mean action closed loop with `env`'s frozen UHC and physics backend on
   every take of `data` (held-out takes in a `DynaEnv` like `env`), each
   from pi_init's first pose and velocity over the whole take, as at test
   time (`estimate.make_batch_estimator`, jitted; `estimate_take` is its C
-  MuJoCo twin)."""
+  MuJoCo twin), and `repeats` - 1 more times from that state perturbed
+  (`perturbed_starts`, the same perturbations at every call): the means
+  over the repeats, and eval/frames_up_std, their spread. per_take adds
+  "up": (repeats, K) `frames_up` of every run (not a logged metric)."""
   from egokin import estimate  # pylint: disable=import-outside-toplevel
   from egokin import kinematics  # pylint: disable=import-outside-toplevel
   from egokin.envs.dyna import from_kin_data  # pylint: disable=import-outside-toplevel
+  if repeats < 1 or perturb < 0:
+    raise ValueError(f"make_holdout_eval: repeats must be >= 1 and perturb "
+                     f">= 0, got {repeats}, {perturb}")
   lib, inputs = from_kin_data(data)
   held = DynaEnv(lib, inputs, env.uhc, env.kin_cfg, env.cfg)
   whole = kd.whole_takes(data)
   lengths = jnp.asarray(data.length, jnp.int32)
+  k = int(lengths.shape[0])
   steps = int(whole.mask.shape[1]) - 1
   run = estimate.make_batch_estimator(
       held, estimate.Models(policy=policy, params=None, uhc=env.uhc,
                             source={}), steps)
-  clips = jnp.arange(lengths.shape[0])
+  clips = jnp.tile(jnp.arange(k), repeats)
+  key = jax.random.PRNGKey(seed)
 
   @jax.jit
   def evaluate(params):
     q0, v0 = init_start_states(policy, params, whole)
+    q0, v0 = perturbed_starts(q0, v0, repeats, perturb, key)
     qpos, _ = run(params, clips, q0, v0)
     pos, _ = kinematics.forward_kinematics(qpos)
-    return closed_loop_survival(pos[..., C.HEAD_ID, 2], lengths)
+    heads = pos[..., C.HEAD_ID, 2].reshape((repeats, k, -1))
+    per = jax.vmap(closed_loop_survival, (0, None))(heads, lengths)
+    out = jax.tree.map(jnp.mean, per)
+    out["eval/frames_up_std"] = jnp.std(per["eval/frames_up"])
+    if per_take:
+      out["up"] = jax.vmap(frames_up, (0, None))(heads, lengths)
+    return out
 
   return evaluate
 
@@ -509,7 +555,8 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
           f"{dataset}: DynaTrainConfig.eval_every={cfg.eval_every} needs "
           "held-out takes (the dataset's test split, e.g. the meta file's "
           "\"test\" list); it has none")
-    holdout = make_holdout_eval(env, policy, held)
+    holdout = make_holdout_eval(env, policy, held, cfg.eval_repeats,
+                                cfg.eval_perturb, cfg.seed)
     evaluate_fn = lambda ts, _key: holdout(ts.params)  # noqa: E731
   device_data = jax.device_put(jax.tree.map(jnp.asarray, data))
   step = make_train_step(env, policy, cfg, sl_cfg, device_data)
