@@ -17,8 +17,8 @@ pose and velocity instead (the state Alg. 2's training episodes start
 from, unless `init_start_prob` > 0), which separates pi_init's error from the loop's. The S_inter of `egokin report` only says whether a
 take fell; this says when.
 
---batched BACKEND prints instead the two totals of Alg. 2's held-out
-evaluation (`kinpoly_dyna.make_holdout_eval`, what `--set eval_every=N`
+--batched BACKEND prints instead every run's first fall per take and the
+two totals of Alg. 2's held-out evaluation (`kinpoly_dyna.make_holdout_eval`, what `--set eval_every=N`
 logs as eval/frames_up and eval/no_fall): all takes at once in a
 `DynaEnv` on C MuJoCo (mujoco) or MJX (mjx), from pi_init's state and,
 with --repeats R, R - 1 more times from it perturbed by --perturb rad.
@@ -99,6 +99,11 @@ def main(argv=None) -> int:
     print(f"{args.data}: no {args.split} takes", file=sys.stderr)
     return 1
   if args.batched:
+    if args.gt_start:
+      p.error("--gt-start: the batched evaluation starts from pi_init's "
+              "state only")
+    if args.repeats < 1:
+      p.error(f"--repeats must be >= 1, got {args.repeats}")
     return _batched(ds, names, args)
   for path in args.kinpoly:
     models = estimate.load_models(path, args.uhc)

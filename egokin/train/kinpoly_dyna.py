@@ -246,8 +246,8 @@ def perturbed_starts(q0: jnp.ndarray, v0: jnp.ndarray, repeats: int,
   """(q0, v0) of K takes (K, 76), (K, 75) tiled `repeats` times (R * K
   rows, repeat-major): copy 0 as given, each other one with every joint
   angle (qpos[7:]) moved by `perturb` x N(0, 1) rad; the root and the
-  velocities are kept. The closed loop is chaotic on the sit takes (a
-  1e-6 rad change moves a take's first fall by up to 100 frames,
+  velocities are kept. The closed loop is chaotic on the sit takes (1e-6
+  rad moves a take's first fall by a hundred frames and more,
   docs/KINPOLY.md), so survival is a mean over such copies."""
   k = q0.shape[0]
   noise = perturb * jax.random.normal(key, (repeats, k, q0.shape[1] - 7))
