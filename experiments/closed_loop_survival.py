@@ -48,22 +48,23 @@ def _batched(ds, names, args) -> int:
   # pylint: disable=import-outside-toplevel
   from egokin.envs.dyna import DynaConfig, DynaEnv, from_kin_data
   from egokin.model import objects as objs
+  from egokin.policies.uhc import load_uhc
   from egokin.train import kinpoly_data, kinpoly_dyna, kinpoly_sl
+  uhc = load_uhc(args.uhc or estimate.DEFAULT_UHC)  # one for every policy
   for path in args.kinpoly:
-    models = estimate.load_models(path, args.uhc)
-    _, _, sl_cfg = kinpoly_sl.load_kinpoly(path)
+    policy, params, sl_cfg = kinpoly_sl.load_policy(path)
     data = kinpoly_data.load_kin_data(
         ds, list(names), camera_key=sl_cfg.camera_key,
         feature_dim=kinpoly_sl.feature_width(sl_cfg))
     lib, inputs = from_kin_data(data)
     objects = objs.names_of_classes(np.asarray(lib.obj_class))
-    env = DynaEnv(lib, inputs, models.uhc, models.kin_cfg,
+    env = DynaEnv(lib, inputs, uhc, policy.cfg,
                   DynaConfig(objects=tuple(objects) or ("chair",),
                              backend=args.batched))
     got = kinpoly_dyna.make_holdout_eval(
-        env, models.policy, data, args.repeats, args.perturb,
-        per_take=True)(models.params)
-    print(f"# {os.path.abspath(path)} ({models.source['stage']}, batched, "
+        env, policy, data, args.repeats, args.perturb,
+        per_take=True)(params)
+    print(f"# {os.path.abspath(path)} ({kinpoly_sl.run_stage(path)}, batched, "
           f"{args.batched}, {args.repeats} runs a take, perturb "
           f"{args.perturb:g})")
     up = np.asarray(got["up"])

@@ -77,7 +77,7 @@ def _sweep_dyna(args, grid, members) -> int:
                      "run or shipped policy Alg. 2 starts from)")
   cfg = config_json.replace_from_strings(config_json.load_json(
       kinpoly_dyna.DynaTrainConfig, args.config), args.set)
-  env, policy, params, sl_cfg, data = kinpoly_dyna.build(
+  env, policy, params, sl_cfg, data, _ = kinpoly_dyna.build(
       args.dataset, args.sl_run, cfg, args.uhc)
   iters = args.iterations or cfg.total_iterations
   print(f"sweep: {len(members)} members x {iters} Alg. 2 iterations "

@@ -508,20 +508,21 @@ def make_train_step(env: DynaEnv, policy, cfg: DynaTrainConfig,
 
 def build(dataset, sl_run: str, cfg: DynaTrainConfig,
           uhc_path: str | None = None):
-  """(env, policy, params, sl_cfg, train KinData) of an Alg. 2 run: the
+  """(env, policy, params, sl_cfg, train KinData, held-out KinData or
+  None) of an Alg. 2 run: the
   supervised run `sl_run`'s policy and config, the training takes of
   `dataset` (a dataset directory, authors' pickle or AuthorsDataset) in a
   `DynaEnv` driving the UHC at `uhc_path` (default: the shipped one)."""
   from egokin.envs.dyna import from_kin_data
   from egokin.policies.uhc import load_uhc
   policy, params, sl_cfg = kinpoly_sl.load_kinpoly(sl_run)
-  train_data, _ = kinpoly_sl.load_train_test(dataset, sl_cfg)
+  train_data, held = kinpoly_sl.load_train_test(dataset, sl_cfg)
   from egokin.train.uhc import check_objects
   lib, inputs = from_kin_data(train_data)
   check_objects(lib, cfg.objects, key="objects")
   env = DynaEnv(lib, inputs, load_uhc(uhc_path), sl_cfg.policy,
                 cfg.env_config())
-  return env, policy, params, sl_cfg, train_data
+  return env, policy, params, sl_cfg, train_data, held
 
 
 def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
@@ -539,7 +540,8 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
   from egokin.io import atomic_write_json
   from egokin.policies.uhc import DEFAULT_DIR as uhc_default_dir
   from egokin.train.loop import train
-  env, policy, params, sl_cfg, data = build(dataset, sl_run, cfg, uhc_path)
+  env, policy, params, sl_cfg, data, held = build(dataset, sl_run, cfg,
+                                                  uhc_path)
   os.makedirs(out_dir, exist_ok=True)
   atomic_write_json(os.path.join(out_dir, kinpoly_sl.DYNA_META), {
       "sl_run": os.path.abspath(sl_run),
@@ -549,7 +551,6 @@ def train_dyna(dataset, sl_run: str, cfg: DynaTrainConfig, out_dir: str,
       "takes": list(env.library.names), "kinpoly_sl": sl_cfg.to_dict()})
   evaluate_fn = None
   if cfg.eval_every:
-    _, held = kinpoly_sl.load_train_test(dataset, sl_cfg)
     if held is None:
       raise ValueError(
           f"{dataset}: DynaTrainConfig.eval_every={cfg.eval_every} needs "
