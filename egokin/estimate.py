@@ -402,6 +402,7 @@ def make_batch_estimator(env, models: Models, num_steps: int):
   step_v = jax.vmap(policy.step, (None, 0, 0))
 
   def run(params, clips, qpos0, qvel0=None):
+    physics.check_env_batch(env, clips.shape[0])  # at trace time
     obj0 = env.inputs["obj_pose"][clips, 0]
     qvel0 = (jnp.zeros((clips.shape[0], C.NV)) if qvel0 is None else qvel0)
     s = jax.vmap(lambda c, q, v, o: env.reset_to(c, 0, qpos=q, qvel=v,

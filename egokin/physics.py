@@ -29,15 +29,24 @@ from egokin import rotations as rot
 MAX_ABS_QVEL = 1e3
 
 
-def put_model(m: mujoco.MjModel, device=None) -> mjx.Model:
-  """The MJX (JAX implementation) copy of a compiled model.
+IMPLS = ("jax", "warp")
 
-  A model whose `jacobian` option is "auto" gets dense constraint Jacobians
-  on a GPU (35% more policy steps/s on an H100, docs/BENCHMARKS.md) and keeps
-  MuJoCo's choice (sparse for nv = 75) elsewhere: on a 2-core CPU the dense
-  MJX step of this model stalled.
+
+def put_model(m: mujoco.MjModel, device=None, impl: str = "jax") -> mjx.Model:
+  """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
+
+  `impl="jax"` (the default everywhere): a model whose `jacobian` option is
+  "auto" gets dense constraint Jacobians on a GPU (35% more policy steps/s on
+  an H100, docs/BENCHMARKS.md) and keeps MuJoCo's choice (sparse for
+  nv = 75) elsewhere: on a 2-core CPU the dense MJX step of this model
+  stalled. `impl="warp"`: MuJoCo Warp's kernels behind the same `mjx.step`
+  (needs the `warp-lang` package, `pip install egokin[warp]`); its data
+  comes from `make_mjx_data(mx, m, num_envs)`.
   """
+  _check_impl(impl)
   device = device or jax.devices()[0]
+  if impl == "warp":
+    return _quiet_iterations(mjx.put_model(m, device=device, impl="warp"))
   if (device.platform == "gpu"
       and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO):
     m = copy.copy(m)
@@ -45,8 +54,77 @@ def put_model(m: mujoco.MjModel, device=None) -> mjx.Model:
   return mjx.put_model(m, device=device, impl="jax")
 
 
-def make_mjx_data(mx: mjx.Model) -> mjx.Data:
-  return mjx.make_data(mx, impl="jax")
+def _quiet_iterations(mx: mjx.Model) -> mjx.Model:
+  """MuJoCo Warp prints a line whenever Newton stops at its iteration cap;
+  egokin's 4 iterations are a deliberate cap (C MuJoCo and MJX's JAX
+  implementation stop there silently), so that warning is turned off. Its
+  overflow warnings (contacts, constraint rows) stay on."""
+  from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+  opt = mx.opt
+  flags = int(opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS)
+  return mx.replace(opt=opt.replace(_impl=opt._impl.replace(
+      warn_overflow=flags)))
+
+
+def _check_impl(impl: str) -> None:
+  if impl not in IMPLS:
+    raise ValueError(f"MJX implementation {impl!r}: expected one of {IMPLS}")
+  if impl == "warp":
+    try:
+      import warp  # noqa: F401
+    except ImportError as e:
+      raise ImportError(
+          "impl='warp' needs the warp-lang package (pip install "
+          "'egokin[warp]', warp-lang==1.18.0 for mujoco-mjx 3.17)") from e
+
+
+def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
+                  max_envs: int = 1) -> mjx.Data:
+  """One env's MJX data at the model's qpos0, to be broadcast over envs.
+
+  The Warp implementation sizes its buffers when the data is made: contacts
+  for up to `max_envs` envs together (a batch shares one contact buffer,
+  which `vmap` leaves unbatched; `check_batch` guards it) and constraint
+  rows per env. Both are set to
+  what MJX's JAX implementation allocates for this model (its candidate
+  contacts and rows, an upper bound), so no contact is ever dropped; it
+  needs the compiled model `m`.
+  """
+  if impl_name(mx) == "jax":
+    return mjx.make_data(mx, impl="jax")
+  if m is None:
+    raise ValueError("make_mjx_data: the Warp implementation needs the "
+                     "compiled mujoco.MjModel (argument m)")
+  sizes = mjx.make_data(m, impl="jax")._impl
+  contacts = int(sizes.contact.dist.shape[0])
+  rows = int(sizes.efc_J.shape[0])
+  return mjx.make_data(m, impl="warp", naconmax=max(1, contacts * max_envs),
+                       njmax=max(1, rows))
+
+
+def check_batch(options, num_envs: int) -> None:
+  """Refuses a batch larger than a Warp model's contact buffer was sized
+  for (`PhysicsOptions.warp_max_envs`): MuJoCo Warp would drop the contacts
+  that do not fit. Nothing to check for the JAX implementation."""
+  if (options.mjx_impl == "warp"
+      and int(num_envs) > int(options.warp_max_envs)):
+    raise ValueError(
+        f"{num_envs} envs in one batch, but physics.warp_max_envs is "
+        f"{options.warp_max_envs} (MuJoCo Warp's shared contact buffer); "
+        f"raise it, e.g. --set env.physics.warp_max_envs={num_envs}")
+
+
+def check_env_batch(env, num_envs: int) -> None:
+  """`check_batch` for an env with a `cfg.physics` (the imitation, Alg. 2
+  and EgoPose envs); other envs pass."""
+  options = getattr(getattr(env, "cfg", None), "physics", None)
+  if options is not None and hasattr(options, "mjx_impl"):
+    check_batch(options, num_envs)
+
+
+def impl_name(x) -> str:
+  """"jax" or "warp": the implementation of an MJX model or data."""
+  return getattr(x.impl, "value", x.impl)
 
 
 def heading_wrench_to_world(root_quat: jnp.ndarray,

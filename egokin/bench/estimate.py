@@ -22,6 +22,7 @@ kinematics, an empty call), each compiled alone, on one sample.
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import time
 from collections import namedtuple
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from egokin import estimate, kinematics, physics
+from egokin import config_json, estimate, kinematics, physics
 from egokin.model import build_scene
 from egokin.model import smpl_constants as C
 from egokin.motion import synthesize_library
@@ -162,7 +163,7 @@ def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,
 
 def run(frames: int = 300, repeats: int = 3, batch: int = 0,
         models: estimate.Models | None = None, seed: int = 0,
-        overrides=(), calls: int = 0) -> dict:
+        overrides=(), calls: int = 0, physics_sets=()) -> dict:
   """Frames/s of single-take C MuJoCo estimation and the bare physics (and
   of the estimation without the recurrent product's overlap, `_no_overlap`);
   with `batch`, MJX batched estimation; with `calls`, `call_times` over
@@ -207,17 +208,23 @@ def run(frames: int = 300, repeats: int = 3, batch: int = 0,
   if calls:
     out["calls_ms"] = call_times(models, inputs, q0, calls)
   if batch:
-    out.update(_batched(models, lib, inputs, batch, n))
+    out.update(_batched(models, lib, inputs, batch, n, physics_sets))
   return out
 
 
-def _batched(models, lib, inputs, batch: int, n: int) -> dict:
+def _batched(models, lib, inputs, batch: int, n: int,
+             physics_sets=()) -> dict:
+  """MJX frames/s of `batch` copies of the take; `physics_sets`:
+  `PhysicsOptions` overrides (`key=value`), e.g. `mjx_impl=warp`."""
   from egokin.envs.dyna import DynaConfig, DynaEnv
+  from egokin.model.scene import PhysicsOptions
+  options = config_json.replace_from_strings(
+      PhysicsOptions(warp_max_envs=batch), physics_sets)
   take = {k: jnp.asarray(v)[None] for k, v in inputs.items()}
   take["cam_pose_prev"] = jnp.concatenate(
       [take["cam_pose"][:, :1], take["cam_pose"][:, :-1]], 1)
   env = DynaEnv(lib.subset([0]), _pad(take, lib.max_len), models.uhc,
-                models.kin_cfg, DynaConfig(objects=("chair",)))
+                models.kin_cfg, DynaConfig(objects=("chair",), physics=options))
   runner = estimate.make_batch_estimator(env, models, n - 1)
   clips = jnp.zeros(batch, jnp.int32)
   q0 = jnp.broadcast_to(lib.qpos[0, 0], (batch, C.NQ))
@@ -228,7 +235,8 @@ def _batched(models, lib, inputs, batch: int, n: int) -> dict:
   jax.block_until_ready(runner(models.params, clips, q0))
   t = time.perf_counter() - t0
   return {"batch": batch, "batched_fps": batch * (n - 1) / t,
-          "batched_compile_s": compile_s}
+          "batched_compile_s": compile_s,
+          "batched_physics": dataclasses.asdict(options)}
 
 
 def _pad(take, length):

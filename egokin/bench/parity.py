@@ -102,9 +102,9 @@ def _mjx_rollout_fn(n_steps: int, n_substeps: int):
 
 
 def run_mjx(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int,
-            dtype=jnp.float32):
-  mx = physics.put_model(m)
-  d0 = physics.make_mjx_data(mx)
+            dtype=jnp.float32, impl: str = "jax"):
+  mx = physics.put_model(m, impl=impl)
+  d0 = physics.make_mjx_data(mx, m, max_envs=len(scenarios))
 
   def init(qpos, qvel):
     return d0.replace(qpos=qpos, qvel=qvel)
@@ -123,7 +123,8 @@ def measure(options: PhysicsOptions = PhysicsOptions(), n_steps: int = 30,
   m = scene.model
   sc = [s for s in make_scenarios(m.nq, m.nv) if s.name in scenarios]
   qc = run_c(m, sc, n_steps, options.n_substeps)
-  qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps, dtype))
+  qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps, dtype,
+                                   options.mjx_impl))
   err = np.abs(qc - qm).max(-1)  # (S, n_steps)
   return {"qpos_error": {s.name: err[i] for i, s in enumerate(sc)},
           "c_qpos": qc, "mjx_qpos": qm, "scenarios": [s.name for s in sc]}

@@ -98,7 +98,7 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
   """MJX, `envs` envs, `policy_steps` policy steps per jitted call."""
   scene = build_scene(objects, options=options)
   m = scene.model
-  mx = physics.put_model(m)
+  mx = physics.put_model(m, impl=options.mjx_impl)
   n_sub = options.n_substeps
   root = int(scene.ids.pelvis)
 
@@ -111,7 +111,7 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
     return d
 
   run = jax.jit(jax.vmap(one_env))
-  d0 = physics.make_mjx_data(mx)
+  d0 = physics.make_mjx_data(mx, m, max_envs=envs)
   qpos0 = jnp.asarray(np.asarray(mujoco.MjData(m).qpos), jnp.float32)
   d = jax.vmap(lambda _: d0.replace(qpos=qpos0))(jnp.arange(envs))
   rng = np.random.default_rng(seed)
@@ -129,7 +129,7 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
     times.append(time.perf_counter() - t0)
   dt = float(np.median(times))
   n_div = int(jnp.sum(physics.diverged(out.qpos, out.qvel)))
-  return {"backend": "mjx", "envs": envs, "compile_s": compile_s,
+  return {"backend": f"mjx-{options.mjx_impl}", "envs": envs, "compile_s": compile_s,
           "policy_steps_per_s": envs * policy_steps / dt,
           "physics_steps_per_s": envs * policy_steps * n_sub / dt,
           "device_mem_gib": _device_memory(), "diverged": n_div}

@@ -18,7 +18,8 @@ def _options(args):
   from egokin.model.scene import PhysicsOptions
   return PhysicsOptions(iterations=args.iterations,
                         ls_iterations=args.ls_iterations,
-                        jacobian=args.jacobian, solver=args.solver)
+                        jacobian=args.jacobian, solver=args.solver,
+                        mjx_impl=args.impl)
 
 
 def _fmt_row(r: dict) -> str:
@@ -73,9 +74,11 @@ def _parity(args) -> int:
   from egokin.io import atomic_write_json
   r = parity.measure(_options(args), n_steps=args.steps)
   out = {"device": bp.device_name(), "date": datetime.date.today().isoformat(),
+         "options": dataclasses.asdict(_options(args)),
          "qpos_error": {k: v.tolist() for k, v in r["qpos_error"].items()}}
   marks = [t for t in (1, 10, 30, 60) if t <= args.steps]
-  print(f"# qpos max-abs error C MuJoCo vs MJX ({out['device']}), after policy "
+  print(f"# qpos max-abs error C MuJoCo vs MJX-{args.impl} ({out['device']}), "
+        f"after policy "
         f"steps {marks}")
   for k, v in r["qpos_error"].items():
     print(f"{k:<8} " + "  ".join(f"{v[t - 1]:.2e}" for t in marks))
@@ -89,6 +92,8 @@ def _common(p):
   p.add_argument("--ls-iterations", type=int, default=8)
   p.add_argument("--jacobian", default="auto", choices=["auto", "dense", "sparse"])
   p.add_argument("--solver", default="Newton", choices=["Newton", "CG"])
+  p.add_argument("--impl", default="jax", choices=["jax", "warp"],
+                 help="MJX implementation (warp: MuJoCo Warp, needs warp-lang)")
   p.add_argument("--json", help="write the results here")
 
 
@@ -100,7 +105,8 @@ def _estimate(args) -> int:
     from egokin import estimate
     models = estimate.load_models(args.kinpoly, args.uhc)
   r = bench_estimate.run(args.frames, args.repeats, args.batch, models,
-                         overrides=args.set, calls=args.calls)
+                         overrides=args.set, calls=args.calls,
+                         physics_sets=args.physics)
   print(f"# {r['machine']}  {r['date']}  {r['frames']} frames, models "
         f"{r['models']}")
   print(f"C MuJoCo single take: pipeline {r['cpu_pipeline_fps']:.0f} "
@@ -162,5 +168,9 @@ def register(subparsers) -> None:
   pe.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                   help="KinPolicyConfig override of the untrained default "
                   "policy, e.g. step_gru=512")
+  pe.add_argument("--physics", action="append", default=[],
+                  metavar="KEY=VALUE",
+                  help="PhysicsOptions of the batched run (--batch), e.g. "
+                  "mjx_impl=warp")
   pe.add_argument("--json", help="write the results here")
   pe.set_defaults(func=_estimate)

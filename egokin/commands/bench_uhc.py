@@ -49,10 +49,14 @@ def _run(args) -> int:
                      "model; it does not take --grouped")
 
   envs = [int(t) for t in args.envs.split(",") if t]
+  physics_sets = list(args.physics)
+  if envs and not any(s.startswith("warp_max_envs=") for s in physics_sets):
+    # MuJoCo Warp's contact buffer sized for the largest batch timed here
+    physics_sets.append(f"warp_max_envs={max(envs)}")
   # One library and one set of MJX models for every env count: the grouped
   # env is re-batched with `with_num_envs`, which rebuilds nothing.
   env = uhc.make_env(objects, clips=args.clips, kinds=kinds,
-                     config=imitation_config(args.physics),
+                     config=imitation_config(physics_sets),
                      grouped=args.grouped,
                      num_envs=envs[0] if (args.grouped and envs) else None)
   header = {"device": bp.device_name(),

@@ -262,7 +262,7 @@ class DynaEnv:
                        "truncation": truncated.astype(jnp.float32),
                        "rng": k_next})
     pick = lambda a, b: jnp.where(done, a, b)  # noqa: E731
-    out_data = jax.tree.map(pick, fresh.data, cont.data)
+    out_data = cont.data.where(done, fresh.data)  # see ImitationEnv.step
     out_obs = pick(fresh.obs, cont.obs)
     out_info = {k: pick(fresh.info[k], cont.info[k])
                 for k in ("clip", "frame", "steps")}

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from egokin import physics
 from egokin.envs.base import State
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.model import objects as objs
@@ -259,6 +260,7 @@ class GroupedImitationEnv:
     self._check_batch("keys", keys)
     states = []
     for g, env in enumerate(self.envs):
+      physics.check_env_batch(env, self.env_counts[g])
       states.append(jax.vmap(env.reset, in_axes=(0, None))(
           keys[self.layout.env_slice(g)], self.layout.logits(sample_logits, g)))
     return self.layout.join(states)

@@ -141,10 +141,13 @@ class ImitationEnv:
     self.library = library
     self.scene = scene or build_scene(config.objects, options=config.physics)
     m = self.scene.model
-    self.mx = physics.put_model(m)
-    self._cpu = (physics.MujocoBatch(m, n_substeps=config.physics.n_substeps)
+    opt = config.physics
+    # C MuJoCo physics keeps its state in MJX's JAX data container.
+    impl = opt.mjx_impl if config.backend == "mjx" else "jax"
+    self.mx = physics.put_model(m, impl=impl)
+    self._cpu = (physics.MujocoBatch(m, n_substeps=opt.n_substeps)
                  if config.backend == "mujoco" else None)
-    self._data0 = physics.make_mjx_data(self.mx)
+    self._data0 = physics.make_mjx_data(self.mx, m, opt.warp_max_envs)
     ids = self.scene.ids
     self._root_body = int(ids.pelvis)
     self._body_mass = jnp.asarray(m.body_mass[ids.body], jnp.float32)
@@ -319,7 +322,8 @@ class ImitationEnv:
     cont_info = {"clip": clip, "frame": frame1, "start_slot": info["start_slot"],
                  "steps": steps}
     pick = lambda a, b: jnp.where(done, a, b)  # noqa: E731
-    data = jax.tree.map(pick, new_data, data)
+    # Data.where: MuJoCo Warp's data keeps its shared contact buffer.
+    data = data.where(done, new_data)
     obs = pick(new_obs, obs)
     info_out = jax.tree.map(pick, new_info, cont_info)
     info_out.update(truncation=truncated.astype(jnp.float32), rng=k_next)

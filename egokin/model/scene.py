@@ -37,6 +37,12 @@ class PhysicsOptions:
   floor_friction: float = 1.0
   # Bodies whose geoms take contacts (None: all 24). See humanoid.py.
   collide_bodies: tuple[str, ...] | None = None
+  # MJX implementation of the batched envs: "jax" or "warp" (MuJoCo Warp;
+  # needs warp-lang). C MuJoCo paths ignore it.
+  mjx_impl: str = "jax"
+  # Warp only: the most envs one batch of a model may run. Its contact
+  # buffer, shared by the batch, is sized for this many envs.
+  warp_max_envs: int = 16384
 
   @property
   def control_dt(self) -> float:

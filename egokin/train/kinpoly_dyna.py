@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from egokin import config_json
+from egokin import config_json, physics
 from egokin.envs.dyna import DynaConfig, DynaEnv, EpisodeStarts
 from egokin.model import smpl_constants as C
 from egokin.policies import agent_centric as ac
@@ -316,6 +316,7 @@ def make_train_state(key, env: DynaEnv, policy, params,
   k_v, k_env, k_run = jax.random.split(key, 3)
   value = make_value(cfg)
   value_params = value.init(k_v, jnp.zeros((1, env.observation_size)))
+  physics.check_env_batch(env, cfg.num_envs)
   env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs))
   carry = jnp.broadcast_to(policy.initial_carry(params),
                            (cfg.num_envs,) + policy.initial_carry(params).shape)

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from egokin import physics
 from egokin.envs.base import State, is_batched, supports_sampling
 from egokin.policies.networks import PPONetworks, make_ppo_networks
 from egokin.train import sampling
@@ -420,6 +421,7 @@ def reset_batch(env, keys: jax.Array) -> State:
       raise ValueError(f"batched env built for num_envs = {env.num_envs}, "
                        f"asked for {keys.shape[0]} envs")
     return env.reset(keys)
+  physics.check_env_batch(env, keys.shape[0])
   return jax.vmap(env.reset)(keys)
 
 

@@ -27,10 +27,12 @@ import os
 
 import numpy as np
 
+from egokin import config_json, physics
 from egokin.envs.grouped import GroupedImitationEnv
 from egokin.envs.imitation import BACKENDS, ImitationConfig, ImitationEnv
 from egokin.io import atomic_write_json
 from egokin.model import objects as objs
+from egokin.model.scene import PhysicsOptions
 from egokin.motion import library as library_lib
 from egokin.motion import synthesize_library
 from egokin.train.config import PPOConfig
@@ -84,6 +86,14 @@ def load_run_config(path: str | None, overrides=()) -> RunConfig:
                        "ppo.num_envs=16")
     if section == "ppo":
       ppo_sets.append(f"{name}={value}")
+    elif section == "env" and name.startswith("physics."):
+      # env.physics.KEY=VALUE: a PhysicsOptions field (JSON, or a bare word)
+      try:
+        parsed = json.loads(value)
+      except json.JSONDecodeError:
+        parsed = value
+      env["physics"] = {**env.get("physics", {}),
+                        name.partition(".")[2]: parsed}
     elif section == "env":
       env[name] = _json_value(item, value) if name in ("objects",
                                                        "grouped") else value
@@ -93,9 +103,11 @@ def load_run_config(path: str | None, overrides=()) -> RunConfig:
       raise ValueError(f"--set {item!r}: unknown section {section!r}")
   ppo = ppo.replace_from_strings(ppo_sets)
   for name, value in env.items():
-    if name not in ("objects", "grouped") and name not in _ENV_SCALARS:
+    if name not in _ENV_KEYS and name not in _ENV_SCALARS:
       raise ValueError(f"env.{name}: unknown env setting; expected one of "
-                       f"{sorted(_ENV_SCALARS) + ['grouped', 'objects']}")
+                       f"{sorted(_ENV_SCALARS) + list(_ENV_KEYS)}")
+  if "physics" in env:
+    _physics_options(env["physics"], f"{path or 'run config'}: env.physics")
   if not isinstance(env.get("grouped", False), bool):
     raise TypeError(f"{path or 'run config'}: env.grouped must be true or "
                     f"false, got {env['grouped']!r}")
@@ -115,12 +127,28 @@ def is_grouped(env: dict) -> bool:
   return bool(env.get("grouped", False))
 
 
+_ENV_KEYS = ("grouped", "objects", "physics")
+
+
+def _physics_options(raw, where: str) -> PhysicsOptions:
+  if not isinstance(raw, dict):
+    raise TypeError(f"{where}: expected an object of PhysicsOptions fields "
+                    f"(e.g. {{\"mjx_impl\": \"warp\"}}), got {raw!r}")
+  options = config_json.from_dict(PhysicsOptions, raw, where)
+  if options.mjx_impl not in physics.IMPLS:
+    raise ValueError(f"{where}: mjx_impl {options.mjx_impl!r}, expected one "
+                     f"of {list(physics.IMPLS)}")
+  return options
+
+
 def make_env_config(env: dict) -> ImitationConfig:
   kwargs = {}
   for name, value in env.items():
     if name == "grouped":
       continue
-    if name == "objects":
+    if name == "physics":
+      kwargs[name] = _physics_options(value, "env.physics")
+    elif name == "objects":
       kwargs[name] = tuple(value)
     else:
       t = str(_ENV_SCALARS[name])

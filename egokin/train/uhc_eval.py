@@ -159,6 +159,7 @@ def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
 def _rollout_mjx(policy: Policy, n_steps: int):
   env = policy.env
   n = env.library.num_clips
+  physics.check_env_batch(env, n)
   state = jax.vmap(env.reset_to)(jnp.arange(n), jnp.zeros(n, jnp.int32))
 
   def step(carry, _):

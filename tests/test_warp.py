@@ -1,0 +1,123 @@
+"""MJX's Warp implementation (`PhysicsOptions.mjx_impl = "warp"`) on the CPU.
+
+MuJoCo Warp runs on the CPU too (slower than on a GPU, but it compiles its
+kernels in seconds), so its physics is checked here against C MuJoCo with
+the same bound as the JAX implementation (tests/test_physics_parity.py),
+and the env paths that differ for it (the shared contact buffer, `Data.where`
+at resets, the batch-size guard) are checked against the JAX
+implementation. Skipped where warp-lang is not installed.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("warp")
+
+from egokin import physics  # noqa: E402
+from egokin.bench import parity  # noqa: E402
+from egokin.bench import uhc as bench_uhc  # noqa: E402
+from egokin.envs.imitation import ImitationConfig  # noqa: E402
+from egokin.model import PhysicsOptions, build_scene  # noqa: E402
+from egokin.train import uhc as uhc_run  # noqa: E402
+
+WARP = PhysicsOptions(mjx_impl="warp", warp_max_envs=4)
+
+
+@pytest.fixture(scope="module")
+def warp_parity():
+  return parity.measure(WARP, n_steps=10)
+
+
+@pytest.mark.parametrize("scenario", parity.SCENARIOS)
+def test_warp_matches_c_mujoco(warp_parity, scenario):
+  err = warp_parity["qpos_error"][scenario]
+  assert np.all(np.isfinite(err))
+  assert err[0] < 1e-3, err
+  assert err[9] <= 5e-3, err
+
+
+def test_warp_data_shares_one_contact_buffer():
+  scene_model = build_scene(()).model
+  mx = physics.put_model(scene_model, impl="warp")
+  assert physics.impl_name(mx) == "warp"
+  sizes = physics.make_mjx_data(physics.put_model(scene_model))._impl
+  d0 = physics.make_mjx_data(mx, scene_model, max_envs=3)
+  per_env = sizes.contact.dist.shape[0]
+  assert d0._impl.contact__dist.shape == (3 * per_env,)
+  assert d0._impl.njmax == sizes.efc_J.shape[0]
+  with pytest.raises(ValueError, match="compiled mujoco.MjModel"):
+    physics.make_mjx_data(mx)
+  with pytest.raises(ValueError, match="expected one of"):
+    physics.put_model(scene_model, impl="cuda")
+
+
+def test_check_batch_refuses_more_envs_than_the_buffer():
+  physics.check_batch(WARP, 4)
+  physics.check_batch(PhysicsOptions(), 10**6)  # JAX: nothing to size
+  with pytest.raises(ValueError, match="warp_max_envs is 4"):
+    physics.check_batch(WARP, 5)
+
+
+@pytest.fixture(scope="module")
+def envs():
+  out = {}
+  for impl in ("jax", "warp"):
+    cfg = ImitationConfig(physics=dataclasses.replace(WARP, mjx_impl=impl))
+    out[impl] = bench_uhc.make_env((), clips=2, config=cfg)
+  return out
+
+
+def test_warp_env_resets_like_jax(envs):
+  """Both envs start the same episodes (the starts do not depend on the
+  physics); a Warp step whose episode ends puts the fresh start into the
+  data (`Data.where`, which keeps the shared contact buffer)."""
+  keys = jax.random.split(jax.random.PRNGKey(0), 4)
+  states = {k: jax.vmap(e.reset)(keys) for k, e in envs.items()}
+  np.testing.assert_array_equal(states["jax"].data.qpos,
+                                states["warp"].data.qpos)
+  env, s = envs["warp"], states["warp"]
+  # Force the end of every episode: the last frame of its clip.
+  last = env.library.lengths[s.info["clip"]] - 2
+  s = s.replace(info=dict(s.info, frame=last))
+  out = jax.jit(jax.vmap(env.step))(s, jnp.zeros((4, env.action_size)))
+  assert np.all(np.asarray(out.done) == 1.0)
+  # The new episode's data is the fresh start's (the key chain of `step`).
+  fresh = jax.vmap(env.reset)(jax.vmap(lambda k: jax.random.split(k)[1])(
+      keys))
+  np.testing.assert_allclose(out.data.qpos, fresh.data.qpos, atol=1e-6)
+  assert out.data._impl.contact__dist.shape == (
+      s.data._impl.contact__dist.shape)
+
+
+def test_warp_env_step_tracks_c_mujoco(envs):
+  """One policy step of the UHC env (PD targets and the root wrench) on Warp
+  against the same env on C MuJoCo (`backend="mujoco"`), from the same
+  starts: a few mm / mrad, as the standalone parity bench."""
+  cfg_c = ImitationConfig(physics=PhysicsOptions(), backend="mujoco")
+  env_c = bench_uhc.make_env((), clips=2, config=cfg_c)
+  keys = jax.random.split(jax.random.PRNGKey(3), 4)
+  action = 0.05 * jax.random.normal(jax.random.PRNGKey(4),
+                                    (4, envs["warp"].action_size))
+  q = {}
+  for name, env in (("warp", envs["warp"]), ("c", env_c)):
+    s = jax.vmap(env.reset)(keys)
+    q[name] = np.asarray(jax.jit(jax.vmap(env.step))(s, action).data.qpos)
+  assert np.abs(q["warp"] - q["c"]).max() < 5e-2
+
+
+def test_run_config_sets_physics_options(tmp_path):
+  cfg = uhc_run.load_run_config(
+      None, ["env.physics.mjx_impl=warp", "env.physics.iterations=2",
+             "env.objects=[]"])
+  env_cfg = uhc_run.make_env_config(cfg.env)
+  assert env_cfg.physics.mjx_impl == "warp"
+  assert env_cfg.physics.iterations == 2
+  assert env_cfg.physics.n_substeps == 15  # the rest stays at the defaults
+  with pytest.raises(ValueError, match="unknown PhysicsOptions keys"):
+    uhc_run.load_run_config(None, ["env.physics.substeps=3"])
+  with pytest.raises(ValueError, match="mjx_impl 'cuda'"):
+    uhc_run.load_run_config(None, ["env.physics.mjx_impl=cuda"])
