@@ -84,8 +84,23 @@ def _missing_factory(checkpoint):
   raise methods.MethodUnavailable("no checkpoint at nowhere/")
 
 
+SEEN_RUNS = []
+
+
+def _flaky_factory(checkpoint):
+  """A repeatable simulated test method: the ground truth, but the humanoid
+  "falls" in run 1 of every take."""
+  def predict(inputs):
+    SEEN_RUNS.append((inputs.name, inputs.run, inputs.perturb))
+    return {"qpos": np.array(inputs.take["qpos"], np.float64),
+            "fell": inputs.run == 1, "resets": 0}
+  return methods.Method("flaky-test", predict, table="main", simulated=True,
+                        repeatable=True)
+
+
 methods.register_method("noisy-test", _noisy_factory, replace=True)
 methods.register_method("missing-test", _missing_factory, replace=True)
+methods.register_method("flaky-test", _flaky_factory, replace=True)
 
 
 # ---------------------------------------------------------------------------
@@ -293,6 +308,51 @@ def test_report_command(data_dir, uhc_dir, tmp_path, capsys):
   assert 'src="videos/' in html and 'href="results.json"' in html
   assert os.path.isfile(out / "plots" / "success_tiny_test.png")
   assert "Table 1: tiny / test" in capsys.readouterr().out
+
+
+def test_report_repeats_closed_loops(data_dir, tmp_path, capsys):
+  """--repeats runs the repeatable methods again with the run number and
+  the perturbation, and reports S_inter's mean and spread over the runs."""
+  SEEN_RUNS.clear()
+  out = tmp_path / "report"
+  code = cli.main(["report", "--out", str(out), "--data", str(data_dir),
+                   "--methods", "ground-truth,flaky-test", "--videos", "0",
+                   "--repeats", "3", "--perturb", "1e-3"])
+  assert code == 0, capsys.readouterr().err
+  (entry,) = json.loads((out / "results.json").read_text())["results"]
+  assert sorted({(r, p) for _, r, p in SEEN_RUNS}) == [
+      (0, 0.0), (1, 1e-3), (2, 1e-3)]
+  assert len(SEEN_RUNS) == 3 * len(entry["takes"])
+  assert "repeats" not in entry["methods"]["ground-truth"]  # not repeatable
+  rep = entry["methods"]["flaky-test"]["repeats"]
+  # Only the sit take has an interaction: it succeeds in runs 0 and 2.
+  assert rep["success_rate"] == [1.0, 0.0, 1.0]
+  assert rep["success_mean"] == pytest.approx(2 / 3)
+  assert rep["success_std"] == pytest.approx(np.sqrt(2) / 3)
+  assert rep["per_class"]["sit"]["mean"] == pytest.approx(2 / 3)
+  assert rep["falls"] == [0, 2, 0]
+  # The tables keep run 0.
+  assert entry["methods"]["flaky-test"]["summary"]["success_rate"] == 1.0
+  md = (out / "report.md").read_text()
+  assert "**S_inter over repeated runs: tiny / test (2 takes)**" in md
+  assert "| flaky-test | 3 |" in md and "66.7 ± 47.1" in md
+  assert "100, 0, 100" in md
+
+
+def test_perturbed_start_is_seeded_and_keeps_run_0():
+  q0 = np.linspace(0.0, 1.0, 76)
+  take = methods.TakeInputs(name="a", take={}, run=0, perturb=1e-3)
+  np.testing.assert_array_equal(methods.perturbed_start(q0, take), q0)
+  r1 = methods.TakeInputs(name="a", take={}, run=1, perturb=1e-3)
+  q1 = methods.perturbed_start(q0, r1)
+  np.testing.assert_array_equal(q1[:7], q0[:7])  # the root is kept
+  d = q1[7:] - q0[7:]
+  assert 0.5e-3 < np.std(d) < 2e-3 and np.all(d != 0)
+  np.testing.assert_array_equal(methods.perturbed_start(q0, r1), q1)
+  other = methods.TakeInputs(name="b", take={}, run=1, perturb=1e-3)
+  assert not np.array_equal(methods.perturbed_start(q0, other), q1)
+  with pytest.raises(ValueError, match="repeats must be >= 1"):
+    runner.ReportConfig(repeats=0)
 
 
 def test_report_command_errors(tmp_path, capsys):

@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
       methods=_names(args.methods), splits=_names(args.splits) or ("test",),
       limit=args.limit, videos=args.videos, video_size=args.video_size,
       video_frames=args.video_frames or None,
-      video_backend=args.video_backend, uhc=args.uhc)
+      video_backend=args.video_backend, uhc=args.uhc, repeats=args.repeats,
+      perturb=args.perturb)
   if args.data:
     sources = [runner.load_source(d) for d in args.data]
   else:
@@ -97,4 +98,11 @@ def register(subparsers) -> None:
                  help="at most N frames per video (0: all)")
   p.add_argument("--video-backend", default="auto",
                  choices=["auto", "mujoco", "skeleton"])
+  p.add_argument("--repeats", type=int, default=1, metavar="R",
+                 help="run the closed-loop methods R times per take (runs "
+                 "1.. from perturbed starts) and add S_inter's mean and "
+                 "spread over the runs")
+  p.add_argument("--perturb", type=float, default=1e-6, metavar="RAD",
+                 help="with --repeats: the joint-angle perturbation of runs "
+                 "1.. (default 1e-6 rad)")
   p.set_defaults(func=run)

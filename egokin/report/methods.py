@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
+import zlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -81,6 +82,10 @@ class TakeInputs:
       file, or None.
     split: "train" / "test".
     dataset: the dataset's directory.
+    run: which run of a repeated evaluation (`ReportConfig.repeats`); a
+      `repeatable` method starts run r > 0 from its own first state with
+      every joint angle moved by `perturb` x N(0, 1) rad (`perturbed_start`).
+    perturb: that perturbation's scale (run 0 is never perturbed).
   """
 
   name: str
@@ -91,6 +96,21 @@ class TakeInputs:
   flow: str | None = None
   split: str = "test"
   dataset: str = ""
+  run: int = 0
+  perturb: float = 0.0
+
+
+def perturbed_start(qpos0: np.ndarray, inputs: TakeInputs) -> np.ndarray:
+  """qpos0 (76,) for run `inputs.run`: unchanged for run 0, else its joint
+  angles (qpos[7:]) plus `inputs.perturb` x N(0, 1), seeded by the take's
+  name and the run (the same start every time); the root is kept."""
+  q = np.array(qpos0, np.float64)
+  if inputs.run == 0 or inputs.perturb == 0.0:
+    return q
+  seed = [inputs.run, zlib.crc32(inputs.name.encode())]
+  q[7:] += inputs.perturb * np.random.default_rng(seed).standard_normal(
+      q.shape[0] - 7)
+  return q
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +126,9 @@ class Method:
     simulated: physics-based, so S_inter is shown (the paper shows none for
       purely kinematic methods); the ground-truth row shows it as a check.
     description: one line for the report.
+    repeatable: its predict honours `TakeInputs.run` / `perturb` (the closed
+      loops, whose outcome is chaotic in the start: `ReportConfig.repeats`
+      runs them again from perturbed starts).
   """
 
   name: str
@@ -114,6 +137,7 @@ class Method:
   table: str = "main"
   simulated: bool = False
   description: str = ""
+  repeatable: bool = False
 
   def __post_init__(self):
     if self.table not in TABLES:

@@ -64,6 +64,13 @@ class ReportConfig:
       every method tracking with one uses (uhc-replay, sl+uhc, the closed
       loops); None: the shipped assets/uhc. A method's own `--checkpoint`
       still wins for uhc-replay.
+    repeats: runs of each repeatable method (the closed loops) per take:
+      run 0 as always (the tables' numbers), runs 1.. from its first state
+      perturbed by `perturb` rad per joint (`methods.perturbed_start`); the
+      report adds S_inter's mean and spread over the runs. The closed loop
+      is chaotic on the sit takes (docs/KINPOLY.md), so one run's S_inter
+      is one draw.
+    perturb: that perturbation, radians.
   """
 
   methods: tuple[str, ...] | None = None
@@ -74,6 +81,8 @@ class ReportConfig:
   video_frames: int | None = 300
   video_backend: str = "auto"
   uhc: str | None = None
+  repeats: int = 1
+  perturb: float = 1e-6
 
   def __post_init__(self):
     for s in self.splits:
@@ -85,6 +94,9 @@ class ReportConfig:
     if self.videos < 0 or self.video_size < 8:
       raise ValueError("ReportConfig: videos must be >= 0 and video_size "
                        ">= 8")
+    if self.repeats < 1 or not self.perturb >= 0.0:
+      raise ValueError(f"ReportConfig: repeats must be >= 1 and perturb "
+                       f">= 0, got {self.repeats}, {self.perturb}")
     if self.video_backend not in videos.BACKENDS:
       raise ValueError(f"ReportConfig.video_backend must be one of "
                        f"{videos.BACKENDS}, got {self.video_backend!r}")
@@ -146,7 +158,8 @@ def resolve_methods(names: Sequence[str] | None,
   return ready, status
 
 
-def _inputs(src: Source, name: str, split: str) -> methods_lib.TakeInputs:
+def _inputs(src: Source, name: str, split: str, run: int = 0,
+            perturb: float = 0.0) -> methods_lib.TakeInputs:
   take = src.data.takes[name]
   files = src.manifest.takes.get(name)
   feats = take.get("of_features")
@@ -156,17 +169,20 @@ def _inputs(src: Source, name: str, split: str) -> methods_lib.TakeInputs:
       video=None if files is None else files.video,
       camera=None if files is None else files.camera,
       flow=None if files is None else files.flow, split=split,
-      dataset=src.manifest.root)
+      dataset=src.manifest.root, run=run, perturb=perturb)
 
 
 def evaluate_method(method: methods_lib.Method, src: Source, split: str,
-                    names: Sequence[str], keep: int = 0
+                    names: Sequence[str], keep: int = 0, run: int = 0,
+                    perturb: float = 0.0
                     ) -> tuple[list[dict], list[tuple[str, dict]]]:
-  """Rows of every take, and the predictions of the first `keep` takes."""
+  """Rows of every take, and the predictions of the first `keep` takes
+  (`run`, `perturb`: see `TakeInputs`)."""
   rows, kept = [], []
-  for name in tqdm.tqdm(names, desc=f"{method.name} {src.label}/{split}",
+  desc = f"{method.name} {src.label}/{split}" + (f" run {run}" if run else "")
+  for name in tqdm.tqdm(names, desc=desc,
                         unit="take", disable=not sys.stderr.isatty()):
-    inputs = _inputs(src, name, split)
+    inputs = _inputs(src, name, split, run, perturb)
     try:
       pred = methods_lib.check_prediction(method.name, inputs,
                                           method.predict(inputs))
@@ -250,6 +266,9 @@ def run_report(out_dir: str, sources: Sequence[Source],
             "checkpoints": list(m.checkpoints), "summary":
             evaluation.summarize(good), "errors": len(rows) - len(good),
             "rows": rows, "videos": vids}
+        if m.repeatable and config.repeats > 1:
+          entry["methods"][m.name]["repeats"] = _repeats(
+              m, src, split, names, config, good)
       summaries = {n: r["summary"] for n, r in entry["methods"].items()}
       sims = {n: status[n]["simulated"] for n in entry["methods"]}
       if claims.OURS in entry["methods"]:
@@ -273,6 +292,42 @@ def run_report(out_dir: str, sources: Sequence[Source],
                     markdown(payload, out_dir))
   html_page(payload, out_dir).write(os.path.join(out_dir, "report.html"))
   return payload
+
+
+def _repeats(method, src: Source, split: str, names, config: ReportConfig,
+             first: list[dict]) -> dict[str, Any]:
+  """S_inter (overall and per class) of each of `config.repeats` runs (run
+  0: `first`, the table's rows), their mean and standard deviation."""
+  summaries = [evaluation.summarize(first)]
+  for run in range(1, config.repeats):
+    rows, _ = evaluate_method(method, src, split, names, 0, run,
+                              config.perturb)
+    summaries.append(evaluation.summarize(
+        [r for r in rows if "error" not in r]))
+  return repeat_stats(summaries, config.perturb)
+
+
+def repeat_stats(summaries: Sequence[Mapping[str, Any]],
+                 perturb: float) -> dict[str, Any]:
+  """{"runs", "perturb", "success_rate": [per run], "success_mean",
+  "success_std" (population std over the runs; None where no run has a
+  value), "falls": [per run], "per_class": {class: {"mean", "std"}}}."""
+  def stats(values):
+    v = [x for x in values if x is not None]
+    if not v:
+      return None, None
+    return float(np.mean(v)), float(np.std(v))
+
+  rates = [s["success_rate"] for s in summaries]
+  mean, std = stats(rates)
+  per_class = {}
+  for cls in {c for s in summaries for c in s["per_class"]}:
+    m, sd = stats([s["per_class"].get(cls, {}).get("success_rate")
+                   for s in summaries])
+    per_class[cls] = {"mean": m, "std": sd}
+  return {"runs": len(summaries), "perturb": perturb, "success_rate": rates,
+          "success_mean": mean, "success_std": std,
+          "falls": [s["falls"] for s in summaries], "per_class": per_class}
 
 
 def _success_plot(out_dir: str, entry: dict, status: dict) -> str | None:
@@ -311,6 +366,11 @@ def entry_tables(entry: dict, status: dict) -> list[tables.Table]:
                                      f"Table 2 (ablations): {where}"))
   out.append(tables.per_class_table(rows["main"] + rows["ablation"],
                                     f"S_inter per action: {where}"))
+  reps = {n: r["repeats"] for n, r in entry["methods"].items()
+          if r.get("repeats")}
+  if reps:
+    out.append(tables.repeats_table(
+        reps, f"S_inter over repeated runs: {where}"))
   if entry.get("claims"):
     out.append(claims.claims_table(entry["claims"],
                                    f"The paper's claims: {where}"))

@@ -92,6 +92,32 @@ def per_class_table(rows: Sequence[TableRow], title: str) -> Table:
                "cells: success rate (number of takes of the class)")
 
 
+def repeats_table(stats: Mapping[str, Mapping[str, Any]], title: str) -> Table:
+  """S_inter over repeated runs (`runner.repeat_stats` per method): mean ±
+  standard deviation over the runs, per class and overall, and each run's
+  overall rate."""
+  header = (("Method", "runs") + tuple(f"{a} (%)" for a in C.SUCCESS_CLASSES)
+            + ("all (%)", "per run (%)"))
+
+  def pm(mean, std):
+    return MISSING if mean is None else f"{100 * mean:.1f} ± {100 * std:.1f}"
+
+  body = []
+  for method, s in stats.items():
+    cells = [method, str(s["runs"])]
+    for a in C.SUCCESS_CLASSES:
+      c = s["per_class"].get(a)
+      cells.append(MISSING if c is None else pm(c["mean"], c["std"]))
+    cells.append(pm(s["success_mean"], s["success_std"]))
+    cells.append(", ".join(_fmt(v, "{:.0f}", True) for v in s["success_rate"]))
+    body.append(tuple(cells))
+  perturb = next(iter(stats.values()))["perturb"] if stats else 0.0
+  return Table(title, header, tuple(body),
+               f"run 0 is the tables' run; runs 1.. start from the method's "
+               f"own first state with each joint angle moved by {perturb:g} x "
+               f"N(0, 1) rad. Mean ± standard deviation over the runs.")
+
+
 def to_markdown(table: Table) -> str:
   """A GitHub-flavoured markdown table, its title as a bold line."""
   def line(cells):

@@ -147,7 +147,9 @@ def _dyna(name: str, table: str, description: str, check=None):
 
     def predict(inputs) -> dict[str, Any]:
       x = take_inputs(inputs)
-      out = estimate.estimate_take(models, x)
+      q0, v0 = estimate.initial_pose(models, x)
+      out = estimate.estimate_take(
+          models, x, qpos0=methods.perturbed_start(q0, inputs), qvel0=v0)
       obj = out["obj_pose"] if out["object"] else None
       return {"qpos": out["qpos"], "obj_pose": obj, "fell": out["fell"],
               "resets": 0}
@@ -155,7 +157,7 @@ def _dyna(name: str, table: str, description: str, check=None):
     return methods.Method(name, predict,
                           checkpoints=(path, models.source["uhc"]),
                           table=table, simulated=True,
-                          description=description)
+                          description=description, repeatable=True)
   return factory
 
 
