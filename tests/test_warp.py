@@ -93,20 +93,14 @@ def test_warp_env_resets_like_jax(envs):
       s.data._impl.contact__dist.shape)
 
 
-def test_warp_env_step_tracks_c_mujoco(envs):
-  """One policy step of the UHC env (PD targets and the root wrench) on Warp
-  against the same env on C MuJoCo (`backend="mujoco"`), from the same
-  starts: a few mm / mrad, as the standalone parity bench."""
-  cfg_c = ImitationConfig(physics=PhysicsOptions(), backend="mujoco")
-  env_c = bench_uhc.make_env((), clips=2, config=cfg_c)
-  keys = jax.random.split(jax.random.PRNGKey(3), 4)
-  action = 0.05 * jax.random.normal(jax.random.PRNGKey(4),
-                                    (4, envs["warp"].action_size))
-  q = {}
-  for name, env in (("warp", envs["warp"]), ("c", env_c)):
-    s = jax.vmap(env.reset)(keys)
-    q[name] = np.asarray(jax.jit(jax.vmap(env.step))(s, action).data.qpos)
-  assert np.abs(q["warp"] - q["c"]).max() < 5e-2
+def test_warp_env_step_tracks_c_mujoco():
+  """The UHC env's policy steps on Warp against the same env on C MuJoCo
+  (`backend="mujoco"`) from the same episode starts: within the parity
+  bound (measured <= 1e-3 over 8 starts, docs/BENCHMARKS.md; MJX's JAX
+  implementation is up to 9e-2 off from such starts)."""
+  err = parity.env_step_error(WARP, envs=4, steps=2, clips=2)["qpos_error"]
+  assert err.shape == (2, 4)
+  assert np.all(np.isfinite(err)) and err.max() <= 5e-3, err
 
 
 def test_run_config_sets_physics_options(tmp_path):

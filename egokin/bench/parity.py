@@ -128,3 +128,35 @@ def measure(options: PhysicsOptions = PhysicsOptions(), n_steps: int = 30,
   err = np.abs(qc - qm).max(-1)  # (S, n_steps)
   return {"qpos_error": {s.name: err[i] for i, s in enumerate(sc)},
           "c_qpos": qc, "mjx_qpos": qm, "scenarios": [s.name for s in sc]}
+
+
+def env_step_error(options: PhysicsOptions = PhysicsOptions(), envs: int = 8,
+                   steps: int = 5, clips: int = 4, seed: int = 0) -> dict:
+  """The UHC env on MJX against the same env on C MuJoCo (`backend=
+  "mujoco"`), from the same episode starts (frames of synthetic walk, run,
+  crouch and step clips with their reference velocities, a share of
+  standing starts), zero actions (PD targets at the reference's next
+  frames): {"qpos_error": (steps, envs) max-abs qpos difference after each
+  policy step}. Unlike the scenarios above, these starts put feet at the
+  floor's height exactly (the reference's contact frames), where a contact
+  is on or off by float rounding, so a step's outcome can differ by
+  centimetres between implementations."""
+  # pylint: disable=import-outside-toplevel
+  from egokin.bench import uhc as bench_uhc
+  from egokin.envs.imitation import ImitationConfig
+  # pylint: enable=import-outside-toplevel
+  options = dataclasses.replace(options, warp_max_envs=envs)
+  keys = jax.random.split(jax.random.PRNGKey(seed), envs)
+  out = {}
+  for name, backend in (("mjx", "mjx"), ("c", "mujoco")):
+    env = bench_uhc.make_env((), clips=clips, seed=seed, config=ImitationConfig(
+        physics=options, backend=backend))
+    s = jax.vmap(env.reset)(keys)
+    step = jax.jit(jax.vmap(env.step))
+    zero = jnp.zeros((envs, env.action_size))
+    qs = []
+    for _ in range(steps):
+      s = step(s, zero)
+      qs.append(np.asarray(s.data.qpos[:, :C.NQ], np.float64))
+    out[name] = np.stack(qs)
+  return {"qpos_error": np.abs(out["mjx"] - out["c"]).max(-1)}

@@ -82,6 +82,15 @@ def _parity(args) -> int:
         f"steps {marks}")
   for k, v in r["qpos_error"].items():
     print(f"{k:<8} " + "  ".join(f"{v[t - 1]:.2e}" for t in marks))
+  if args.env_starts:
+    e = parity.env_step_error(_options(args), envs=args.env_starts)
+    err = e["qpos_error"]
+    out["env_starts_qpos_error"] = err.tolist()
+    print(f"# the UHC env from {args.env_starts} episode starts, zero "
+          f"actions: max-abs qpos error per policy step (median / max over "
+          f"the starts)")
+    for t, row in enumerate(err, 1):
+      print(f"step {t}  {np.median(row):.2e} / {row.max():.2e}")
   if args.json:
     atomic_write_json(args.json, out)
   return 0 if np.isfinite(list(r["qpos_error"].values())).all() else 1
@@ -148,6 +157,8 @@ def register(subparsers) -> None:
   ph.set_defaults(func=_physics)
   pa = sub.add_parser("parity", help="qpos error C MuJoCo vs MJX over time")
   pa.add_argument("--steps", type=int, default=60)
+  pa.add_argument("--env-starts", type=int, default=0, metavar="N",
+                  help="also compare the UHC env from N episode starts")
   _common(pa)
   pa.set_defaults(func=_parity)
   bench_uhc.register(sub)
