@@ -31,8 +31,10 @@ CONFIGS = (
     ("egokin.envs.rewards", "RewardConfig",
      "UHC reward terms, (weight, scale) each; `ImitationConfig.reward`."),
     ("egokin.envs.imitation", "ImitationConfig",
-     "The UHC env; its scalar fields and `objects` are the `env` section of "
-     "`egokin train uhc` run configs (`--set env.fall_distance=0.4`)."),
+     "The UHC env; its scalar fields, `objects` and `physics` (an object of "
+     "PhysicsOptions fields) are the `env` section of `egokin train uhc` run "
+     "configs (`--set env.fall_distance=0.4`, `--set "
+     "env.physics.mjx_impl=warp`)."),
     ("egokin.train.config", "PPOConfig",
      "PPO of the UHC: the `ppo` section of `egokin train uhc` run configs "
      "(`--set ppo.num_envs=16`); also `egokin sweep`, `egokin bench uhc`."),
