@@ -55,13 +55,14 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax") -> mjx.Model:
 
 
 def _quiet_iterations(mx: mjx.Model) -> mjx.Model:
-  """MuJoCo Warp prints a line whenever Newton stops at its iteration cap;
-  egokin's 4 iterations are a deliberate cap (C MuJoCo and MJX's JAX
-  implementation stop there silently), so that warning is turned off. Its
-  overflow warnings (contacts, constraint rows) stay on."""
+  """MuJoCo Warp prints a line whenever Newton or its line search stops at
+  its iteration cap; egokin's 4 / 8 iterations are deliberate caps (C MuJoCo
+  and MJX's JAX implementation stop there silently), so those two warnings
+  are turned off. Its overflow warnings (contacts, constraint rows) stay on."""
   from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
   opt = mx.opt
-  flags = int(opt._impl.warn_overflow) & ~int(OverflowType.ITERATIONS)
+  caps = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
+  flags = int(opt._impl.warn_overflow) & ~caps
   return mx.replace(opt=opt.replace(_impl=opt._impl.replace(
       warn_overflow=flags)))
 

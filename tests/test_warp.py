@@ -44,6 +44,10 @@ def test_warp_data_shares_one_contact_buffer():
   scene_model = build_scene(()).model
   mx = physics.put_model(scene_model, impl="warp")
   assert physics.impl_name(mx) == "warp"
+  from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+  flags = int(mx.opt._impl.warn_overflow)
+  assert not flags & int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+  assert flags & int(OverflowType.NARROWPHASE)  # contact overflows still warn
   sizes = physics.make_mjx_data(physics.put_model(scene_model))._impl
   d0 = physics.make_mjx_data(mx, scene_model, max_envs=3)
   per_env = sizes.contact.dist.shape[0]
