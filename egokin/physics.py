@@ -41,7 +41,7 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax") -> mjx.Model:
   nv = 75) elsewhere: on a 2-core CPU the dense MJX step of this model
   stalled. `impl="warp"`: MuJoCo Warp's kernels behind the same `mjx.step`
   (needs the `warp-lang` package, `pip install egokin[warp]`); its data
-  comes from `make_mjx_data(mx, m, num_envs)`.
+  comes from `make_mjx_data(mx, m, max_envs)`.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
@@ -86,10 +86,9 @@ def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
   The Warp implementation sizes its buffers when the data is made: contacts
   for up to `max_envs` envs together (a batch shares one contact buffer,
   which `vmap` leaves unbatched; `check_batch` guards it) and constraint
-  rows per env. Both are set to
-  what MJX's JAX implementation allocates for this model (its candidate
-  contacts and rows, an upper bound), so no contact is ever dropped; it
-  needs the compiled model `m`.
+  rows per env. Both are set to what MJX's JAX implementation allocates for
+  this model (its candidate contacts and rows, an upper bound), so no
+  contact is ever dropped; it needs the compiled model `m`.
   """
   if impl_name(mx) == "jax":
     return mjx.make_data(mx, impl="jax")
