@@ -79,6 +79,20 @@ def _check_impl(impl: str) -> None:
           "'egokin[warp]', warp-lang==1.18.0 for mujoco-mjx 3.17)") from e
 
 
+def jax_data_sizes(model) -> dict:
+  """{'contacts': candidate contacts, 'rows': constraint rows} that MJX's
+  JAX implementation allocates for `model` (a compiled `mujoco.MjModel` or
+  a JAX-implementation `mjx.Model`): the shapes its solver works on, and an
+  upper bound on what any step of this model can need."""
+  if not isinstance(model, mujoco.MjModel) and impl_name(model) != "jax":
+    raise ValueError("jax_data_sizes: expected a mujoco.MjModel or a JAX "
+                     f"mjx.Model, got a {impl_name(model)!r} mjx.Model; "
+                     "pass the compiled mujoco.MjModel instead")
+  impl = mjx.make_data(model, impl="jax")._impl  # mjx 3.17: arrays on _impl
+  return {"contacts": int(impl.contact.dist.shape[0]),
+          "rows": int(impl.efc_J.shape[0])}
+
+
 def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
                   max_envs: int = 1) -> mjx.Data:
   """One env's MJX data at the model's qpos0, to be broadcast over envs.
@@ -86,8 +100,8 @@ def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
   The Warp implementation sizes its buffers when the data is made: contacts
   for up to `max_envs` envs together (a batch shares one contact buffer,
   which `vmap` leaves unbatched; `check_batch` guards it) and constraint
-  rows per env. Both are set to what MJX's JAX implementation allocates for
-  this model (its candidate contacts and rows, an upper bound), so no
+  rows per env. Both are set to `jax_data_sizes(m)` (MJX's JAX
+  implementation's candidate contacts and rows, an upper bound), so no
   contact is ever dropped; it needs the compiled model `m`.
   """
   if impl_name(mx) == "jax":
@@ -95,11 +109,10 @@ def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
   if m is None:
     raise ValueError("make_mjx_data: the Warp implementation needs the "
                      "compiled mujoco.MjModel (argument m)")
-  sizes = mjx.make_data(m, impl="jax")._impl
-  contacts = int(sizes.contact.dist.shape[0])
-  rows = int(sizes.efc_J.shape[0])
-  return mjx.make_data(m, impl="warp", naconmax=max(1, contacts * max_envs),
-                       njmax=max(1, rows))
+  sizes = jax_data_sizes(m)
+  return mjx.make_data(m, impl="warp",
+                       naconmax=max(1, sizes["contacts"] * max_envs),
+                       njmax=max(1, sizes["rows"]))
 
 
 def check_batch(options, num_envs: int) -> None:

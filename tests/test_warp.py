@@ -53,8 +53,13 @@ def test_warp_data_shares_one_contact_buffer():
   per_env = sizes.contact.dist.shape[0]
   assert d0._impl.contact__dist.shape == (3 * per_env,)
   assert d0._impl.njmax == sizes.efc_J.shape[0]
+  expected = {"contacts": per_env, "rows": sizes.efc_J.shape[0]}
+  assert physics.jax_data_sizes(scene_model) == expected
+  assert physics.jax_data_sizes(physics.put_model(scene_model)) == expected
   with pytest.raises(ValueError, match="compiled mujoco.MjModel"):
     physics.make_mjx_data(mx)
+  with pytest.raises(ValueError, match="'warp' mjx.Model"):
+    physics.jax_data_sizes(mx)
   with pytest.raises(ValueError, match="expected one of"):
     physics.put_model(scene_model, impl="cuda")
 

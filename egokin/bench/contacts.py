@@ -18,21 +18,12 @@ from egokin import physics
 from egokin.model.scene import build_scene
 
 
-def data_sizes(mx) -> dict:
-  """{'contacts': candidate contacts, 'rows': constraint rows} of an MJX
-  model (the shapes of `mjx.make_data`, which the solver works on)."""
-  d = physics.make_mjx_data(mx)
-  impl = d._impl  # mjx 3.17 keeps contact / efc arrays on the impl
-  return {"contacts": int(impl.contact.dist.shape[0]),
-          "rows": int(impl.efc_J.shape[0])}
-
-
 def model_sizes(objects: Sequence[str] = ()) -> dict:
   """Candidate contacts and constraint rows of the humanoid + `objects`
-  scene, with `physics.put_model`'s settings for the default device."""
+  scene (`physics.jax_data_sizes`)."""
   scene = build_scene(tuple(objects))
   return {"objects": list(objects),
-          **data_sizes(physics.put_model(scene.model))}
+          **physics.jax_data_sizes(scene.model)}
 
 
 def grouped_sizes(env) -> dict:
@@ -41,7 +32,7 @@ def grouped_sizes(env) -> dict:
   groups = []
   for objs, sub, n in zip(env.group_objects, env.envs, env.env_counts):
     groups.append({"objects": list(objs), "envs": int(n),
-                   **data_sizes(sub.mx)})
+                   **physics.jax_data_sizes(sub.scene.model)})
   w = np.asarray([g["envs"] for g in groups], np.float64)
   avg = {k: float(np.dot(w, [g[k] for g in groups]) / w.sum())
          for k in ("contacts", "rows")}
