@@ -12,12 +12,13 @@
 #   # assets/posereg, assets/uhc_walksit, assets/features_camera_ahead,
 #   # docs/results: the tree is then ~12 MB), carry [".gpu"] with one piece:
 #   #   call 1 (part-00 only in .gpu): bash experiments/warp_gpu.sh stage
-#   #   call 2 (part-01 only in .gpu): bash experiments/warp_gpu.sh bench
-#   #   call 3 (warm):                 bash experiments/warp_gpu.sh uhc
+#   #   call 2 (part-01 only in .gpu): bash experiments/warp_gpu.sh uhc
+#   #   call 3 (warm):                 bash experiments/warp_gpu.sh bench
 #
-# `bench`: parity of Warp against C MuJoCo (scenarios and the UHC env's
-# starts) and MJX physics throughput, Warp and JAX; `uhc`: `egokin bench
-# uhc` PPO policy steps/s, Warp and JAX, JSON of each under $OUT.
+# `uhc` (~460 s): `egokin bench uhc` PPO policy steps/s, egokin and Brax on
+# Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
+# batched estimation and physics on Warp. JSON of each under $OUT
+# (the 2026-12-24 H200 rows of docs/BENCHMARKS.md).
 set -u
 what=${1:?bundle | stage | bench | uhc}
 CARD=${CARD:-gpu}
@@ -59,19 +60,24 @@ bench|uhc)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
   E="python3 -m egokin.cli"
   if [ "$what" = bench ]; then
-    timeout 150 $E bench parity --steps 60 --impl warp --env-starts 8 \
-      --json "$OUT/parity_warp_$CARD.json" 2>&1 | tail -9
-    timeout 150 $E bench physics --skip-c --envs 4096,16384 --impl warp \
-      --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -3
-    timeout 100 $E bench physics --skip-c --envs 16384 \
-      --json "$OUT/physics_jax_$CARD.json" 2>&1 | tail -2
-  else
-    A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
-    for n in ${ENVS:-16384 4096}; do
-      timeout 200 $E bench uhc --envs "$n" $A --physics mjx_impl=warp \
-        --json "$OUT/uhc_bench_warp_${n}_$CARD.json" 2>&1 | tail -2
+    # Warp against C MuJoCo (scenarios, then the UHC env's own starts);
+    # batched estimation on Warp; Warp's physics alone.
+    timeout 150 $E bench parity --steps 10 --impl warp --env-starts 8 \
+      --json "$OUT/parity_warp_env_$CARD.json" 2>&1 | tail -9
+    for b in 16384 32768; do
+      timeout 150 $E bench estimate --frames 30 --repeats 1 --batch $b \
+        --physics mjx_impl=warp --json "$OUT/estimate_warp_${b}_$CARD.json" \
+        2>&1 | tail -1
     done
-    timeout 120 $E bench uhc --envs 16384 $A \
+    timeout 150 $E bench physics --skip-c --envs 16384 --impl warp \
+      --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
+  else
+    # PPO end to end: egokin and Brax's ppo.train on Warp, then egokin on
+    # the JAX implementation (the baseline), all at 16,384 envs.
+    A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
+    timeout 330 $E bench uhc --envs 16384 $A --brax --physics mjx_impl=warp \
+      --json "$OUT/uhc_bench_warp_brax_16384_$CARD.json" 2>&1 | tail -3
+    timeout 170 $E bench uhc --envs 16384 $A \
       --json "$OUT/uhc_bench_jax_16384_$CARD.json" 2>&1 | tail -2
   fi
   ;;
