@@ -333,6 +333,31 @@ def test_update_sees_the_rollouts_normaliser():
   assert float(new.normaliser.count) == 3.0 + cfg.num_envs * cfg.unroll_length
 
 
+def test_donated_train_step_computes_the_same_and_frees_its_input():
+  """`donate=True` only changes buffer ownership: the same new state and
+  metrics as the plain step, and the state passed in is deleted."""
+  env = PointTracking()
+  cfg = PPOConfig(num_envs=8, unroll_length=8, num_minibatches=2,
+                  num_epochs=1, policy_hidden_sizes=(8,),
+                  value_hidden_sizes=(8,))
+  make = lambda: ppo.make_train_state(jax.random.PRNGKey(3), env, cfg)  # noqa: E731
+  step = ppo.make_train_step(env, cfg)
+  plain, m_plain = step(step(make())[0])  # two iterations
+  # The toy env keeps one array in its data and its info: donating it twice
+  # is refused, so a state built outside the step is made distinct first.
+  ts = make()
+  assert ts.env_state.data.clip is ts.env_state.info["clip"]
+  ts = ppo.distinct_buffers(ts)
+  assert ts.env_state.data.clip is not ts.env_state.info["clip"]
+  donating = ppo.make_train_step(env, cfg, donate=True)
+  once, _ = donating(ts)
+  assert all(x.is_deleted() for x in jax.tree.leaves(ts.params))
+  donated, m_donated = donating(once)  # a step's output owns its buffers
+  for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(donated)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert float(m_plain["loss/total"]) == float(m_donated["loss/total"])
+
+
 def test_target_kl_skips_the_remaining_sgd_steps():
   """ppo/kl is 0 before the first step (the rollout's own policy) and > 0
   after it; with a tiny target_kl only that first of the 2 x 2 steps is

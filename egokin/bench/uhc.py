@@ -68,22 +68,26 @@ def _rates(env, samples: int, seconds: float) -> dict:
 
 
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
-                 warmup: int = 1, seed: int = 0) -> dict:
+                 warmup: int = 1, seed: int = 0, donate: bool = False) -> dict:
   """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
   PPO iteration) at `cfg.num_envs` envs.
 
   compile_s is `lower().compile()` of the iteration (the train state's own
   jitted construction is timed apart as init_s); `warmup` iterations run
   untimed, then `iterations` are timed one by one (each blocked on) and the
-  median gives the rates.
+  median gives the rates. `donate`: the iteration donates its TrainState
+  (`make_train_step(..., donate=True)`, as Brax's epoch donates its states).
   """
-  from egokin.train.ppo import make_train_state, make_train_step
+  from egokin.train.ppo import (distinct_buffers, make_train_state,
+                                make_train_step)
   t0 = time.perf_counter()
   ts = jax.jit(lambda k: make_train_state(k, env, cfg))(
       jax.random.PRNGKey(seed))
   jax.block_until_ready(ts)
   init_s = time.perf_counter() - t0
-  train_step = make_train_step(env, cfg)
+  train_step = make_train_step(env, cfg, donate=donate)
+  if donate:
+    ts = distinct_buffers(ts)
   t0 = time.perf_counter()
   compiled = train_step.lower(ts).compile()
   compile_s = time.perf_counter() - t0
@@ -104,7 +108,7 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "compile_s": compile_s, "init_s": init_s,
           "device_mem_gib": device_memory_gib(),
           "rollout_reward": reward if math.isfinite(reward) else None,
-          "ppo": cfg.to_dict()}
+          "donate": donate, "ppo": cfg.to_dict()}
 
 
 def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:

@@ -80,7 +80,8 @@ def _run(args) -> int:
     cfg = dataclasses.replace(base, num_envs=n)
     env_n = env.with_num_envs(n) if args.grouped else env
     if not args.skip_egokin:
-      emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations),
+      emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations,
+                               donate=args.donate),
             "grouped": args.grouped})
     if args.brax:
       try:
@@ -106,6 +107,9 @@ def register(sub) -> None:
   p.add_argument("--unroll", type=int, default=24, help="unroll length")
   p.add_argument("--brax", action="store_true",
                  help="also time Brax's ppo.train on the same env")
+  p.add_argument("--donate", action="store_true",
+                 help="egokin's iteration donates its TrainState (as Brax's "
+                      "epoch donates its states)")
   p.add_argument("--skip-egokin", action="store_true",
                  help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",

@@ -462,8 +462,27 @@ def update_normalizer_across(stats: RunningStats, batch: jnp.ndarray,
                       m2=stats.m2 + m2_b + delta ** 2 * stats.count * frac)
 
 
+def distinct_buffers(tree):
+  """`tree` with every array that appears more than once (the same array
+  object at two places, e.g. an env keeping one array in its data and its
+  info) copied, so that each leaf owns its buffer: what a donating jitted
+  step (`make_train_step(..., donate=True)`) needs of a state built outside
+  it. The steps' own outputs already own theirs."""
+  seen = set()
+
+  def own(x):
+    if not isinstance(x, jax.Array):
+      return x
+    if id(x) in seen:
+      return jnp.array(x, copy=True)
+    seen.add(id(x))
+    return x
+  return jax.tree.map(own, tree)
+
+
 def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
-                    axis_name: str | None = None) -> Callable:
+                    axis_name: str | None = None,
+                    donate: bool = False) -> Callable:
   """train_step(TrainState) -> (TrainState, metrics): one jitted iteration.
 
   Rollout with the current normaliser and sampler -> values, GAE and
@@ -483,6 +502,12 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
   advantages standardised over every device's minibatch and the SGD step's
   gradients `pmean`ed (`make_update`); logged episode statistics and
   rollout means are over all devices' envs.
+
+  With `donate` the jitted step donates its TrainState (as Brax's PPO
+  donates its training and env states): XLA may write the new state into
+  the old one's buffers, so the env state is not held twice, and the state
+  passed in is deleted; call it as `ts, metrics = step(ts)`, the first
+  time on `distinct_buffers(ts)`.
   """
   if networks is None:
     networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
@@ -579,7 +604,7 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
                      episode_length=ep_len)
     return new, metrics
 
-  return jax.jit(train_step)
+  return jax.jit(train_step, donate_argnums=(0,) if donate else ())
 
 
 def make_train(env, cfg: PPOConfig, num_iterations: int) -> Callable:
