@@ -23,8 +23,9 @@ from egokin.io import atomic_write_json
 from egokin.train.checkpoint import (Checkpointer, StopRequest,
                                      restore_latest, restore_latest_fields)
 from egokin.train.config import PPOConfig
-from egokin.train.ppo import (TrainState, make_eval, make_optimizer,
-                              make_train_state, make_train_step)
+from egokin.train.ppo import (TrainState, distinct_buffers, make_eval,
+                              make_optimizer, make_train_state,
+                              make_train_step)
 
 ProgressFn = Callable[[int, dict], None]
 
@@ -191,7 +192,8 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
       iteration, `iteration` counting iterations done (1-based) and metrics
       host floats. Default: `DefaultProgress`.
     train_step: a prebuilt `make_train_step(env, cfg)` (to share one
-      compilation between runs); built here when None.
+      compilation between runs); built here when None, donating its state
+      (`make_train_step(..., donate=True)`).
     make_state: builds the fresh state (also the template a checkpoint is
       restored into) for trainers other than the UHC's PPO (e.g.
       `egokin.train.kinpoly_dyna`); default `make_train_state(key, env,
@@ -226,7 +228,13 @@ def train(env, cfg: PPOConfig, out_dir: str, resume: bool | str | None = None,
     ts, copied = _initial_state(env, cfg, out_dir, resume, ckpt,
                                 make_state, init)
     atomic_write_json(os.path.join(out_dir, "config.json"), cfg.to_dict())
-    step = train_step if train_step is not None else make_train_step(env, cfg)
+    if train_step is None:
+      # Donating (as Brax's PPO does): the new state takes the old one's
+      # buffers, so the env states are not held twice on the device.
+      step = make_train_step(env, cfg, donate=True)
+      ts = distinct_buffers(ts)
+    else:
+      step = train_step
     if evaluate_fn is None and cfg.eval_every:
       ppo_eval = make_eval(env, cfg)
       evaluate_fn = lambda ts, k: ppo_eval(ts.params, ts.normaliser, k)  # noqa: E731
