@@ -17,10 +17,11 @@
 #
 # `uhc` (~460 s): `egokin bench uhc` PPO policy steps/s, egokin and Brax on
 # Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
-# batched estimation and physics on Warp. JSON of each under $OUT
-# (the 2026-12-24 H200 rows of docs/BENCHMARKS.md).
+# batched estimation and physics on Warp (the 2026-12-24 H200 rows of
+# docs/BENCHMARKS.md); `gap` (~550 s, warm): Brax alone, then egokin plain
+# and with --donate, each with --split. JSON of each under $OUT.
 set -u
-what=${1:?bundle | stage | bench | uhc}
+what=${1:?bundle | stage | bench | uhc | gap}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -50,7 +51,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc)
+bench|uhc|gap)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -71,6 +72,17 @@ bench|uhc)
     done
     timeout 150 $E bench physics --skip-c --envs 16384 --impl warp \
       --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
+  elif [ "$what" = gap ]; then
+    # The Brax gap on Warp: Brax alone in its own process first, then egokin
+    # plain and donating, each with its rollout timed alone (--split).
+    A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
+    W="--envs 16384 $A --physics mjx_impl=warp"
+    timeout 200 $E bench uhc $W --brax --skip-egokin \
+      --json "$OUT/uhc_bench_warp_brax_alone_16384_$CARD.json" 2>&1 | tail -1
+    timeout 200 $E bench uhc $W --split \
+      --json "$OUT/uhc_bench_warp_split_16384_$CARD.json" 2>&1 | tail -1
+    timeout 200 $E bench uhc $W --split --donate \
+      --json "$OUT/uhc_bench_warp_donate_16384_$CARD.json" 2>&1 | tail -1
   else
     # PPO end to end: egokin and Brax's ppo.train on Warp, then egokin on
     # the JAX implementation (the baseline), all at 16,384 envs.

@@ -48,11 +48,13 @@ def test_brax_adapter_reset(env):
 
 
 def test_bench_egokin_row(env):
-  row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0)
+  row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0, split=True)
   _check_rates(row)
   assert row["trainer"] == "egokin" and row["envs"] == 2
   assert row["ppo"]["num_envs"] == 2 and row["init_s"] > 0
   assert row["policy_steps_per_s"] == pytest.approx(4 / row["iteration_s"])
+  assert row["rollout_s"] > 0 and not row["donate"]
+  assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
 
 
 def test_brax_kwargs_match_egokin():

@@ -67,8 +67,39 @@ def _rates(env, samples: int, seconds: float) -> dict:
           "physics_steps_per_s": samples * n_sub / seconds}
 
 
+def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
+  """Median seconds of one iteration's rollout alone on `ts`: the trainer's
+  `make_rollout` (the same policy, unroll and sampler logits), jitted by
+  itself, its whole Transition returned as the update would consume it;
+  one untimed warm-up call after compiling."""
+  from egokin.envs.base import supports_sampling
+  from egokin.policies.networks import make_ppo_networks
+  from egokin.train import sampling
+  from egokin.train.ppo import make_policy_apply, make_rollout
+  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  rollout = make_rollout(env, make_policy_apply(networks, cfg),
+                         cfg.unroll_length)
+  use_sampler = cfg.use_sampler and supports_sampling(env)
+
+  def run(ts):
+    logits = (sampling.logits(ts.sampler, cfg.sampler_temperature,
+                              cfg.sampler_uniform_mix)
+              if use_sampler else None)
+    return rollout((ts.params, ts.normaliser), ts.env_state, ts.key, logits)
+
+  compiled = jax.jit(run).lower(ts).compile()
+  jax.block_until_ready(compiled(ts))
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(ts))
+    times.append(time.perf_counter() - t0)
+  return float(np.median(times))
+
+
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
-                 warmup: int = 1, seed: int = 0, donate: bool = False) -> dict:
+                 warmup: int = 1, seed: int = 0, donate: bool = False,
+                 split: bool = False) -> dict:
   """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
   PPO iteration) at `cfg.num_envs` envs.
 
@@ -77,6 +108,9 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   untimed, then `iterations` are timed one by one (each blocked on) and the
   median gives the rates. `donate`: the iteration donates its TrainState
   (`make_train_step(..., donate=True)`, as Brax's epoch donates its states).
+  `split`: also `rollout_s` (`rollout_seconds`, the rollout compiled alone)
+  and `rest_s` = iteration_s - rollout_s (GAE, the SGD epochs, the
+  normaliser / sampler updates and the metrics).
   """
   from egokin.train.ppo import (distinct_buffers, make_train_state,
                                 make_train_step)
@@ -102,13 +136,17 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
     times.append(time.perf_counter() - t0)
   dt = float(np.median(times))
   reward = float(metrics["rollout/reward"])
+  parts = {}
+  if split:
+    roll = rollout_seconds(env, cfg, ts, repeats=iterations)
+    parts = {"rollout_s": roll, "rest_s": dt - roll}
   return {"trainer": "egokin", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
           **_rates(env, cfg.batch_size, dt), "iteration_s": dt,
           "compile_s": compile_s, "init_s": init_s,
           "device_mem_gib": device_memory_gib(),
           "rollout_reward": reward if math.isfinite(reward) else None,
-          "donate": donate, "ppo": cfg.to_dict()}
+          **parts, "donate": donate, "ppo": cfg.to_dict()}
 
 
 def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:

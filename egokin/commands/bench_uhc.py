@@ -22,6 +22,8 @@ def _fmt_row(r: dict) -> str:
           f"policy/s={r['policy_steps_per_s']:>10.0f} "
           f"physics/s={r['physics_steps_per_s']:>11.0f} "
           f"iteration={r['iteration_s']:.3f}s compile={r['compile_s']:.1f}s"
+          + (f" rollout={r['rollout_s']:.3f}s rest={r['rest_s']:.3f}s"
+             if "rollout_s" in r else "")
           + (f" mem={mem:.2f}GiB" if mem else ""))
 
 
@@ -81,7 +83,7 @@ def _run(args) -> int:
     env_n = env.with_num_envs(n) if args.grouped else env
     if not args.skip_egokin:
       emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations,
-                               donate=args.donate),
+                               donate=args.donate, split=args.split),
             "grouped": args.grouped})
     if args.brax:
       try:
@@ -110,6 +112,8 @@ def register(sub) -> None:
   p.add_argument("--donate", action="store_true",
                  help="egokin's iteration donates its TrainState (as Brax's "
                       "epoch donates its states)")
+  p.add_argument("--split", action="store_true",
+                 help="also time egokin's rollout alone (rollout_s, rest_s)")
   p.add_argument("--skip-egokin", action="store_true",
                  help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",
