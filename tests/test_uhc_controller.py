@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from egokin import physics
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.motion import synthesize_library
 from egokin.policies import uhc as uhc_lib
@@ -122,6 +123,15 @@ def test_eval_reads_a_shipped_controller_dir(setup, tmp_path):
   clips = result["clips"]
   assert len(clips) == policy.env.library.num_clips
   assert all(c["frames"] >= 1 and np.isfinite(c["mpjpe"]) for c in clips)
+  # --physics: the evaluation env's simulator settings; a bad key is named.
+  warp = uhc_eval.load_policy(str(tmp_path), split="train",
+                              physics_sets=["mjx_impl=warp"])
+  assert warp.env.cfg.physics.mjx_impl == "warp"
+  assert physics.impl_name(warp.env.mx) == "warp"
+  assert result["physics"]["mjx_impl"] == "jax"
+  with pytest.raises(ValueError, match="nope"):
+    uhc_eval.load_policy(str(tmp_path), split="train",
+                         physics_sets=["nope=1"])
   (tmp_path / "uhc.json").write_text(json.dumps(dict(
       json.loads((tmp_path / "uhc.json").read_text()), info={})))
   with pytest.raises(ValueError, match="provenance"):

@@ -16,11 +16,18 @@ def _eval_uhc(args) -> int:
   if args.checkpoint is None:
     from egokin.policies.uhc import DEFAULT_DIR
     args.checkpoint = DEFAULT_DIR
-  policy = uhc_eval.load_policy(args.checkpoint, lib, args.split)
+  try:
+    policy = uhc_eval.load_policy(args.checkpoint, lib, args.split,
+                                  args.physics)
+  except ValueError as e:
+    print(f"egokin eval uhc: {e}", file=sys.stderr)
+    return 2
   result = uhc_eval.evaluate(policy, args.backend)
   result.update(checkpoint=args.checkpoint, split=args.split)
+  impl = (f" ({policy.env.cfg.physics.mjx_impl})"
+          if args.backend == "mjx" else "")
   print(f"# UHC {args.checkpoint} (iteration {policy.iteration}), split "
-        f"{args.split}, backend {args.backend}")
+        f"{args.split}, backend {args.backend}{impl}")
   print(f"{'class':<8} {'clips':>5} {'success':>8} {'MPJPE':>8} "
         f"{'G-MPJPE':>8} {'E_acc':>7}")
   for name, s in result["summary"].items():
@@ -95,6 +102,10 @@ def register(subparsers) -> None:
   u.add_argument("--split", default="test", choices=["train", "test"])
   u.add_argument("--backend", default="mjx", choices=["mjx", "mujoco"])
   u.add_argument("--motions", help="motion library (default: the run's)")
+  u.add_argument("--physics", action="append", default=[],
+                 metavar="KEY=VALUE",
+                 help="simulator setting of the evaluation env "
+                      "(PhysicsOptions), e.g. mjx_impl=warp; repeatable")
   u.add_argument("--json", help="write the results here")
   u.set_defaults(func=_eval_uhc)
   k = sub.add_parser("kinpoly", help="a kinematic policy's rollout errors")

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from egokin import kinematics, metrics, physics
+from egokin import config_json, kinematics, metrics, physics
 from egokin.envs.imitation import ImitationEnv
 from egokin.model import objects as objs
 from egokin.model import smpl_constants as C
@@ -93,10 +93,12 @@ def restore_networks(run_dir: str, observation_size: int, action_size: int,
   return restored
 
 
-def _eval_env(cfg, library, split: str, where: str):
+def _eval_env(cfg, library, split: str, where: str, physics_sets=()):
   """(evaluation env, whole library): the env plays the split's clips of the
   run's motions (or `library`) with the run's objects, episodes as long as
-  the longest clip; the training env's template needs the whole library."""
+  the longest clip; the training env's template needs the whole library.
+  `physics_sets`: `key=value` overrides of the run's `PhysicsOptions`
+  (e.g. "mjx_impl=warp"); ValueError naming a bad one."""
   lib = library if library is not None else uhc_run.load_motions(cfg.motions)
   idx = lib.indices(split)
   if idx.size == 0:
@@ -110,10 +112,17 @@ def _eval_env(cfg, library, split: str, where: str):
       env_cfg, max_episode_steps=lib.max_len + 1,
       objects=env_cfg.objects + tuple(n for n in need
                                       if n not in env_cfg.objects))
+  if physics_sets:
+    try:
+      env_cfg = dataclasses.replace(env_cfg, physics=(
+          config_json.replace_from_strings(env_cfg.physics, physics_sets)))
+    except ValueError as e:
+      raise ValueError(f"{where}: physics override: {e}") from e
   return ImitationEnv(clips, env_cfg), lib
 
 
-def _load_shipped(path: str, library, split: str) -> Policy:
+def _load_shipped(path: str, library, split: str,
+                  physics_sets=()) -> Policy:
   """A controller saved by `egokin.policies.uhc.save_uhc` (e.g. assets/uhc),
   on the motions of the run it was exported from (or `library`)."""
   import json  # pylint: disable=import-outside-toplevel
@@ -129,7 +138,7 @@ def _load_shipped(path: str, library, split: str) -> Policy:
     run = prov["run"]
     cfg = uhc_run.RunConfig(motions=run["motions"], env=run["env"],
                             ppo=cfg.ppo.from_dict(run["ppo"]))
-  env, _ = _eval_env(cfg, library, split, path)
+  env, _ = _eval_env(cfg, library, split, path, physics_sets)
 
   def act(obs):
     if uhc.normalize_observations:
@@ -139,14 +148,18 @@ def _load_shipped(path: str, library, split: str) -> Policy:
                 iteration=int(prov.get("iteration", -1)))
 
 
-def load_policy(run_dir: str, library=None, split: str = "test") -> Policy:
+def load_policy(run_dir: str, library=None, split: str = "test",
+                physics_sets=()) -> Policy:
   """Restores the newest checkpoint of a `egokin train uhc` run directory,
-  or a shipped controller directory (uhc.json + uhc.npz)."""
+  or a shipped controller directory (uhc.json + uhc.npz). `physics_sets`
+  overrides the simulator settings of the evaluation env (`key=value` of
+  `PhysicsOptions`, e.g. "mjx_impl=warp" to play the MJX backend on MuJoCo
+  Warp)."""
   if not os.path.isfile(os.path.join(run_dir, "run.json")) and \
       os.path.isfile(os.path.join(run_dir, "uhc.json")):
-    return _load_shipped(run_dir, library, split)
+    return _load_shipped(run_dir, library, split, physics_sets)
   cfg = run_config(run_dir)
-  env, _ = _eval_env(cfg, library, split, run_dir)
+  env, _ = _eval_env(cfg, library, split, run_dir, physics_sets)
   fields, step = restore_networks(run_dir, env.observation_size,
                                   env.action_size, cfg.ppo)
   networks = make_ppo_networks(env.observation_size, env.action_size, cfg.ppo)
@@ -267,6 +280,7 @@ def evaluate(policy: Policy, backend: str = "mjx") -> dict:
         "accel_error": float(metrics.accel_error(sim, ref))})
   return {"backend": backend, "iteration": policy.iteration,
           "objects": list(env.scene.objects),
+          "physics": dataclasses.asdict(env.cfg.physics),
           "summary": summarize(per_clip), "clips": per_clip}
 
 
