@@ -60,6 +60,7 @@ bench|uhc|gap)
   export PYTHONPATH=/tmp/gsite:$PWD XLA_PYTHON_CLIENT_MEM_FRACTION=0.9
   export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
   E="python3 -m egokin.cli"
+  A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
   if [ "$what" = bench ]; then
     # Warp against C MuJoCo (scenarios, then the UHC env's own starts);
     # batched estimation on Warp; Warp's physics alone.
@@ -75,7 +76,6 @@ bench|uhc|gap)
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp: Brax alone in its own process first, then egokin
     # plain and donating, each with its rollout timed alone (--split).
-    A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
     W="--envs 16384 $A --physics mjx_impl=warp"
     timeout 200 $E bench uhc $W --brax --skip-egokin \
       --json "$OUT/uhc_bench_warp_brax_alone_16384_$CARD.json" 2>&1 | tail -1
@@ -86,7 +86,6 @@ bench|uhc|gap)
   else
     # PPO end to end: egokin and Brax's ppo.train on Warp, then egokin on
     # the JAX implementation (the baseline), all at 16,384 envs.
-    A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
     timeout 330 $E bench uhc --envs 16384 $A --brax --physics mjx_impl=warp \
       --json "$OUT/uhc_bench_warp_brax_16384_$CARD.json" 2>&1 | tail -3
     timeout 170 $E bench uhc --envs 16384 $A \

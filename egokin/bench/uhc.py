@@ -68,25 +68,13 @@ def _rates(env, samples: int, seconds: float) -> dict:
 
 
 def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
-  """Median seconds of one iteration's rollout alone on `ts`: the trainer's
-  `make_rollout` (the same policy, unroll and sampler logits), jitted by
-  itself, its whole Transition returned as the update would consume it;
-  one untimed warm-up call after compiling."""
-  from egokin.envs.base import supports_sampling
-  from egokin.policies.networks import make_ppo_networks
-  from egokin.train import sampling
-  from egokin.train.ppo import make_policy_apply, make_rollout
-  networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
-  rollout = make_rollout(env, make_policy_apply(networks, cfg),
-                         cfg.unroll_length)
-  use_sampler = cfg.use_sampler and supports_sampling(env)
-
-  def run(ts):
-    logits = (sampling.logits(ts.sampler, cfg.sampler_temperature,
-                              cfg.sampler_uniform_mix)
-              if use_sampler else None)
-    return rollout((ts.params, ts.normaliser), ts.env_state, ts.key, logits)
-
+  """Median seconds of one iteration's rollout alone on `ts`
+  (`ppo.make_state_rollout`, the trainer's own, jitted by itself, its whole
+  Transition returned as the update would consume it); one untimed
+  warm-up call after compiling."""
+  from egokin.train.ppo import make_state_rollout
+  state_rollout = make_state_rollout(env, cfg)
+  run = lambda ts: state_rollout(ts, ts.key)  # noqa: E731
   compiled = jax.jit(run).lower(ts).compile()
   jax.block_until_ready(compiled(ts))
   times = []

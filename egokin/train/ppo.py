@@ -480,6 +480,26 @@ def distinct_buffers(tree):
   return jax.tree.map(own, tree)
 
 
+def make_state_rollout(env, cfg: PPOConfig,
+                       networks: PPONetworks | None = None) -> Callable:
+  """state_rollout(TrainState, key) -> (env_state, Transition): an
+  iteration's rollout from a TrainState, with its policy, observation
+  normaliser and (when the config and env use one) start-sampler logits;
+  what `make_train_step` runs first, and what `egokin bench uhc --split`
+  times alone."""
+  if networks is None:
+    networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
+  rollout = make_rollout(env, make_policy_apply(networks, cfg),
+                         cfg.unroll_length)
+  use_sampler = _uses_sampler(env, cfg)
+  tau, mix = cfg.sampler_temperature, cfg.sampler_uniform_mix
+
+  def state_rollout(ts: TrainState, key):
+    logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
+    return rollout((ts.params, ts.normaliser), ts.env_state, key, logits)
+  return state_rollout
+
+
 def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
                     axis_name: str | None = None,
                     donate: bool = False) -> Callable:
@@ -512,8 +532,7 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
   if networks is None:
     networks = make_ppo_networks(env.observation_size, env.action_size, cfg)
   update = make_update(networks, make_optimizer(cfg), cfg, axis_name)
-  rollout = make_rollout(env, make_policy_apply(networks, cfg),
-                         cfg.unroll_length)
+  state_rollout = make_state_rollout(env, cfg, networks)
   use_sampler = _uses_sampler(env, cfg)
   tau, mix = cfg.sampler_temperature, cfg.sampler_uniform_mix
 
@@ -542,9 +561,7 @@ def make_train_step(env, cfg: PPOConfig, networks: PPONetworks | None = None,
       idx = jax.lax.axis_index(axis_name)
       k_roll = jax.random.fold_in(k_roll, idx)
       k_update = jax.random.fold_in(k_update, idx)
-    logits = sampling.logits(ts.sampler, tau, mix) if use_sampler else None
-    env_state, traj = rollout((ts.params, ts.normaliser), ts.env_state,
-                              k_roll, logits)
+    env_state, traj = state_rollout(ts, k_roll)
     # The update sees the observations as the rollout's policy saw them
     # (its normaliser), so the first minibatch's ratio is exactly 1; the
     # statistics updated with this rollout serve the next one. (Normalising
