@@ -15,6 +15,17 @@ State`; vmap at the edge), following `egokin.envs.base`:
   frame (the authors' implicit residual force control).
 - Observation (heading frame of the current root): see `observe`.
 - Reward: `egokin.envs.rewards`, each term logged as `reward/<name>`.
+- Target noise (`target_noise` > 0, off by default): the target the
+  policy sees, tracks and is rewarded against is the clip's pose with its
+  69 joint angles moved by a per-env offset, an AR(1) process of
+  correlation time `target_noise_tau` frames and stationary std
+  `target_noise` x u rad, u ~ U(0, 1) drawn per episode (so some episodes
+  are nearly clean). This is the kind of error a kinematic policy's
+  proposals carry (the shipped supervised policy's joint angles on
+  held-out takes: RMS ~0.1 rad, up to 0.3 rad at the hips and shoulders,
+  lag-5 autocorrelation ~0.35; docs/UHC.md): a controller trained with it
+  learns to stay up under imperfect targets. The offset and u live in
+  `info['target_offset']` / `info['noise_scale']`.
 - Termination: mean body-position error to the target > `fall_distance`
   (a fall) or a diverged simulation (counted in `metrics['diverged']`);
   truncation at the clip's last frame or `max_episode_steps`.
@@ -66,6 +77,8 @@ class ImitationConfig:
   residual_force_limit: float = 100.0
   slot_stride: int = SLOT_STRIDE
   backend: str = "mjx"  # or "mujoco": C MuJoCo physics (CPU runs)
+  target_noise: float = 0.0  # rad, std of the targets' joint-angle offset
+  target_noise_tau: float = 5.0  # frames, the offset's correlation time
 
 
 BACKENDS = ("mjx", "mujoco")
@@ -137,6 +150,13 @@ class ImitationEnv:
     if config.backend not in BACKENDS:
       raise ValueError(f"ImitationConfig.backend: {config.backend!r}, "
                        f"expected one of {BACKENDS}")
+    if config.target_noise < 0 or config.target_noise_tau <= 0:
+      raise ValueError(
+          "ImitationConfig: target_noise must be >= 0 and target_noise_tau "
+          f"> 0, got {config.target_noise} and {config.target_noise_tau}")
+    self._noisy = config.target_noise > 0
+    # AR(1) factor per policy step for the correlation time (frames).
+    self._noise_a = float(np.exp(-1.0 / config.target_noise_tau))
     self.cfg = config
     self.library = library
     self.scene = scene or build_scene(config.objects, options=config.physics)
@@ -242,18 +262,51 @@ class ImitationEnv:
                      ctrl=q_h[7:], qacc_warmstart=jnp.zeros_like(d.qacc_warmstart),
                      time=jnp.zeros_like(d.time))
 
-  def _observe_state(self, qpos_h, qvel_h, clip, frame):
+  def _ref(self, clip, frame, offset=None):
+    """The target at (clip, frame): qpos (76,), qvel (75,), body positions
+    and orientations (24, 3 / 4); with a joint-angle `offset` (69,), the
+    perturbed pose and its forward kinematics (qvel stays the clip's)."""
+    lib = self.library
+    q, v = lib.qpos[clip, frame], lib.qvel[clip, frame]
+    if offset is None:
+      return q, v, lib.body_pos[clip, frame], lib.body_quat[clip, frame]
+    q = q.at[7:].add(offset)
+    pos, quat = kinematics.forward_kinematics(q)
+    return q, v, pos, quat
+
+  def _noise_kw(self, info):
+    """{'offset': the target's joint-angle offset} with target noise on,
+    else {} (subclasses without noise keep their signatures)."""
+    return {"offset": info["target_offset"]} if self._noisy else {}
+
+  def _noise_info(self, key, scale=None):
+    """A fresh episode's offset (its stationary draw) and scale u."""
+    k_u, k_e = jax.random.split(key)
+    u = jax.random.uniform(k_u) if scale is None else scale
+    sigma = self.cfg.target_noise * u
+    return {"target_offset": sigma * jax.random.normal(k_e, (C.NU,)),
+            "noise_scale": jnp.asarray(u, jnp.float32)}
+
+  def _next_offset(self, info, key):
+    a = self._noise_a
+    sigma = self.cfg.target_noise * info["noise_scale"]
+    return (a * info["target_offset"]
+            + np.sqrt(1.0 - a * a) * sigma * jax.random.normal(key, (C.NU,)))
+
+  def _observe_state(self, qpos_h, qvel_h, clip, frame, offset=None):
     nxt = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
-    return observe(qpos_h, qvel_h, self.library.qpos[clip, nxt],
-                   self.library.body_pos[clip, nxt],
-                   self.library.body_quat[clip, nxt])
+    ref_q, _, ref_pos, ref_quat = self._ref(clip, nxt, offset)
+    return observe(qpos_h, qvel_h, ref_q, ref_pos, ref_quat)
 
   def _new_episode(self, key, sample_logits):
     slot, clip, frame, standing = self._sample_start(key, sample_logits)
     data = self._init_data(clip, frame, standing)
-    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame)
     info = {"clip": clip, "frame": frame, "start_slot": slot.astype(jnp.int32),
             "steps": jnp.zeros((), jnp.int32)}
+    if self._noisy:
+      info.update(self._noise_info(jax.random.fold_in(key, 1)))
+    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame,
+                              **self._noise_kw(info))
     return data, obs, info
 
   def _zero_metrics(self):
@@ -262,13 +315,17 @@ class ImitationEnv:
     return {n: jnp.zeros(()) for n in names}
 
   def reset_to(self, clip, frame, key: jax.Array | None = None) -> State:
-    """A state at (clip, frame) in the clip's pose, no standing start (eval)."""
+    """A state at (clip, frame) in the clip's pose, no standing start (eval;
+    with target noise on, the episode's targets are clean: u = 0)."""
     clip, frame = jnp.asarray(clip, jnp.int32), jnp.asarray(frame, jnp.int32)
     data = self._init_data(clip, frame, jnp.zeros((), bool))
-    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame)
     info = {"clip": clip, "frame": frame, "start_slot": jnp.zeros((), jnp.int32),
             "steps": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(()),
             "rng": jax.random.PRNGKey(0) if key is None else key}
+    if self._noisy:
+      info.update(self._noise_info(jax.random.PRNGKey(0), scale=0.0))
+    obs = self._observe_state(data.qpos[:C.NQ], data.qvel[:C.NV], clip, frame,
+                              **self._noise_kw(info))
     return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=self._zero_metrics(), info=info)
 
@@ -281,9 +338,12 @@ class ImitationEnv:
 
   # --- stepping -------------------------------------------------------------
 
-  def _ctrl_and_wrench(self, action, clip, frame):
+  def _ctrl_and_wrench(self, action, clip, frame, offset=None):
     nxt = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
-    return residual_controls(action, self.library.qpos[clip, nxt, 7:],
+    target = self.library.qpos[clip, nxt, 7:]
+    if offset is not None:
+      target = target + offset
+    return residual_controls(action, target,
                              self.cfg.residual_force_scale,
                              self.cfg.residual_force_limit)
 
@@ -301,7 +361,8 @@ class ImitationEnv:
   def step(self, state: State, action: jnp.ndarray, sample_logits=None) -> State:
     info = state.info
     clip, frame = info["clip"], info["frame"]
-    ctrl, wrench = self._ctrl_and_wrench(action, clip, frame)
+    noise = self._noise_kw(info)  # this step's target offset, if any
+    ctrl, wrench = self._ctrl_and_wrench(action, clip, frame, **noise)
     data = self.physics_step(state.data, ctrl, wrench)
     frame1 = jnp.minimum(frame + 1, self.library.lengths[clip] - 1)
     qpos, qvel = data.qpos[:C.NQ], data.qvel[:C.NV]
@@ -309,18 +370,24 @@ class ImitationEnv:
     # Sanitised copies so that no NaN reaches the reward or the observation.
     qpos = jnp.where(diverged, self.library.qpos[clip, frame1], qpos)
     qvel = jnp.where(diverged, 0.0, qvel)
-    r, terms, err = self._reward(qpos, qvel, action, clip, frame1)
+    r, terms, err = self._reward(qpos, qvel, action, clip, frame1, **noise)
     r, terms = rewards.zero_if_diverged(diverged, r, terms)
     steps = info["steps"] + 1
     fell = (err > self.cfg.fall_distance) | diverged
     truncated = ((frame1 >= self.library.lengths[clip] - 1)
                  | (steps >= self.cfg.max_episode_steps)) & ~fell
     done = fell | truncated
-    obs = self._observe_state(qpos, qvel, clip, frame1)
-    k_ep, k_next = jax.random.split(info["rng"])
-    new_data, new_obs, new_info = self._new_episode(k_ep, sample_logits)
     cont_info = {"clip": clip, "frame": frame1, "start_slot": info["start_slot"],
                  "steps": steps}
+    if self._noisy:  # the offset moves on to the next target
+      cont_info.update(
+          target_offset=self._next_offset(
+              info, jax.random.fold_in(info["rng"], 1)),
+          noise_scale=info["noise_scale"])
+    obs = self._observe_state(qpos, qvel, clip, frame1,
+                              **self._noise_kw(cont_info))
+    k_ep, k_next = jax.random.split(info["rng"])
+    new_data, new_obs, new_info = self._new_episode(k_ep, sample_logits)
     pick = lambda a, b: jnp.where(done, a, b)  # noqa: E731
     # Data.where: MuJoCo Warp's data keeps its shared contact buffer.
     data = data.where(done, new_data)
@@ -334,10 +401,8 @@ class ImitationEnv:
     return State(data=data, obs=obs, reward=r, done=done.astype(jnp.float32),
                  metrics=metrics, info=info_out)
 
-  def _reward(self, qpos, qvel, action, clip, frame):
-    lib = self.library
-    ref_q, ref_v = lib.qpos[clip, frame], lib.qvel[clip, frame]
-    ref_pos, ref_quat = lib.body_pos[clip, frame], lib.body_quat[clip, frame]
+  def _reward(self, qpos, qvel, action, clip, frame, offset=None):
+    ref_q, ref_v, ref_pos, _ = self._ref(clip, frame, offset)
     pos, _ = kinematics.forward_kinematics(qpos)
     sim_local = kinematics.local_rotations(qpos)
     ref_local = kinematics.local_rotations(ref_q)
@@ -382,7 +447,7 @@ class ImitationEnv:
         mocap_quat=saved.get("mocap_quat", self._data0.mocap_quat))
     info = saved["info"]
     obs = self._observe_state(d.qpos[:C.NQ], d.qvel[:C.NV], info["clip"],
-                              info["frame"])
+                              info["frame"], **self._noise_kw(info))
     return State(data=d, obs=obs, reward=saved["reward"],
                  done=saved["done"], metrics=saved["metrics"],
                  info=saved["info"])
