@@ -18,6 +18,9 @@
 # controller are listed in docs/UHC.md.
 set -euo pipefail
 export EGOKIN_CACHE=${EGOKIN_CACHE:-/tmp/egokin_cache}  # motions synthesized once
+# MuJoCo Warp builds its CUDA graph outside JAX's pool: at 0.9 that ran out
+# of memory on an H200 (4,096 envs, four objects; docs/GPU.md).
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.6}
 RUN=${RUN:-/tmp/runs/uhc}
 BUDGET=${BUDGET:-480}
 CONFIG=${CONFIG:-experiments/uhc_h100.json}
