@@ -80,6 +80,7 @@ def error_stats(errors: list[np.ndarray], names) -> list[str]:
 def main() -> None:
   # pylint: disable=import-outside-toplevel
   from egokin import evaluation
+  from egokin import rotations as rot
   from egokin.model import smpl_constants as C
   from egokin.policies import uhc as uhc_lib
   from egokin.report import methods, replay, runner
@@ -103,7 +104,8 @@ def main() -> None:
     inputs = runner._inputs(src, name, "test")  # pylint: disable=protected-access
     gt = evaluation.ground_truth(inputs.take, name)
     k = np.asarray(sl.predict(inputs)["qpos"], np.float64)
-    errors.append(np.angle(np.exp(1j * (k[:, 7:] - gt.qpos[:, 7:]))))
+    errors.append(np.asarray(rot.wrap_angle(k[:, 7:] - gt.qpos[:, 7:]),
+                             np.float64))
     cells = [f"{name} ({k.shape[0]} frames)"]
     for key, q in variants(gt.qpos, k).items():
       out = replay.simulate(uhc, q, gt.object, gt.obj_pose, None)
