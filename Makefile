@@ -19,7 +19,7 @@ venv: $(STAMP)
 
 # Fast tier: everything but the tests marked slow.
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -m "not slow" $(PYTEST_ARGS)
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -m "not slow" --durations=15 $(PYTEST_ARGS)
 
 # Every test, the slow tier included.
 test-all: $(STAMP)

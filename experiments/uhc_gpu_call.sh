@@ -10,7 +10,9 @@
 # device tool's file limit), PACK/uhc_asset/ (`egokin export uhc`) and
 # PACK/eval_mjx.json (`egokin eval uhc --backend mjx` on the test split).
 # With INIT=DIR and no checkpoint in RUN, the run starts from DIR's newest
-# checkpoint (`egokin train uhc --init`), from scratch if that fails. Unpack with
+# checkpoint (`egokin train uhc --init`), from scratch if that fails. With
+# FROM=DIR (a run carried into the call, e.g. under .gpu/) and no checkpoint
+# in RUN, DIR is copied to RUN first and resumed. Unpack with
 #   cat uhc_run.tgz.part-* | tar xzf - -C DIR
 # Keep RUN outside the repository (e.g. /tmp/runs/NAME): on 2026-12-21 a run
 # under .gpu/runs was gone at the next call on the same warm machine, and the
@@ -24,6 +26,9 @@ export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.6}
 RUN=${RUN:-/tmp/runs/uhc}
 BUDGET=${BUDGET:-480}
 CONFIG=${CONFIG:-experiments/uhc_h100.json}
+if [ -n "${FROM:-}" ] && ! compgen -G "$RUN/ckpt_*" >/dev/null; then
+  mkdir -p "$(dirname "$RUN")" && rm -rf "$RUN" && cp -r "$FROM" "$RUN"
+fi
 args=(train uhc --config "$CONFIG" --out "$RUN")
 if compgen -G "$RUN/ckpt_*" >/dev/null; then args+=(--resume "$RUN")
 elif [ -n "${INIT:-}" ]; then args+=(--init "$INIT"); fi

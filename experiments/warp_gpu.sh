@@ -18,10 +18,12 @@
 # `uhc` (~460 s): `egokin bench uhc` PPO policy steps/s, egokin and Brax on
 # Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
 # batched estimation and physics on Warp (the 2026-12-24 H200 rows of
-# docs/BENCHMARKS.md); `gap` (~550 s, warm): Brax alone, then egokin plain
-# and with --donate, each with --split. JSON of each under $OUT.
+# docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin plain and
+# with --donate, each with --split, then egokin --scan --donate; `estimate`
+# (~400 s): batched estimation at 16,384 and 32,768 takes and the physics
+# alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
-what=${1:?bundle | stage | bench | uhc | gap}
+what=${1:?bundle | stage | bench | uhc | gap | estimate}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -51,7 +53,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap)
+bench|uhc|gap|estimate)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -61,28 +63,40 @@ bench|uhc|gap)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
   E="python3 -m egokin.cli"
   A="--iterations 2 --unroll 16 --set num_epochs=5 --set num_minibatches=16"
-  if [ "$what" = bench ]; then
-    # Warp against C MuJoCo (scenarios, then the UHC env's own starts);
-    # batched estimation on Warp; Warp's physics alone.
-    timeout 150 $E bench parity --steps 10 --impl warp --env-starts 8 \
-      --json "$OUT/parity_warp_env_$CARD.json" 2>&1 | tail -9
+  estimate_rows() {  # batched estimation on Warp at 16,384 and 32,768 takes
     for b in 16384 32768; do
       timeout 150 $E bench estimate --frames 30 --repeats 1 --batch $b \
         --physics mjx_impl=warp --json "$OUT/estimate_warp_${b}_$CARD.json" \
         2>&1 | tail -1
     done
+  }
+  if [ "$what" = estimate ]; then
+    estimate_rows
+    timeout 120 $E bench physics --skip-c --envs 32768 --impl warp \
+      --json "$OUT/physics_warp_32768_$CARD.json" 2>&1 | tail -2
+  elif [ "$what" = bench ]; then
+    # Warp against C MuJoCo (scenarios, then the UHC env's own starts);
+    # batched estimation on Warp; Warp's physics alone.
+    timeout 150 $E bench parity --steps 10 --impl warp --env-starts 8 \
+      --json "$OUT/parity_warp_env_$CARD.json" 2>&1 | tail -9
+    estimate_rows
     timeout 150 $E bench physics --skip-c --envs 16384 --impl warp \
       --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
   elif [ "$what" = gap ]; then
-    # The Brax gap on Warp: Brax alone in its own process first, then egokin
-    # plain and donating, each with its rollout timed alone (--split).
+    # The Brax gap on Warp, each row in its own process: Brax alone first,
+    # then egokin plain and donating, every row with its trainer's rollout
+    # timed alone (--split); last, egokin's two iterations as one compiled
+    # scan (as Brax times its epoch), in what is left of ~570 s.
     W="--envs 16384 $A --physics mjx_impl=warp"
-    timeout 200 $E bench uhc $W --brax --skip-egokin \
+    t0=$(date +%s); left() { echo $(( 570 - $(date +%s) + t0 )); }
+    timeout 170 $E bench uhc $W --brax --skip-egokin --split \
       --json "$OUT/uhc_bench_warp_brax_alone_16384_$CARD.json" 2>&1 | tail -1
-    timeout 200 $E bench uhc $W --split \
+    timeout 160 $E bench uhc $W --split \
       --json "$OUT/uhc_bench_warp_split_16384_$CARD.json" 2>&1 | tail -1
-    timeout 200 $E bench uhc $W --split --donate \
+    timeout 150 $E bench uhc $W --split --donate \
       --json "$OUT/uhc_bench_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    timeout "$(left)" $E bench uhc $W --scan --donate \
+      --json "$OUT/uhc_bench_warp_scan_16384_$CARD.json" 2>&1 | tail -1
   else
     # PPO end to end: egokin and Brax's ppo.train on Warp, then egokin on
     # the JAX implementation (the baseline), all at 16,384 envs.

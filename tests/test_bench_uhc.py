@@ -57,6 +57,15 @@ def test_bench_egokin_row(env):
   assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
 
 
+@pytest.mark.slow
+def test_bench_egokin_scan_row(env):
+  # Two iterations as one compiled scan: the row's time is per iteration.
+  row = uhc.bench_egokin(env, TINY, iterations=2, warmup=0, scan=True)
+  _check_rates(row)
+  assert row["scan"] and row["iterations"] == 2
+  assert row["policy_steps_per_s"] == pytest.approx(4 / row["iteration_s"])
+
+
 def test_brax_kwargs_match_egokin():
   kw = uhc.brax_train_kwargs(PPOConfig(num_envs=4096, unroll_length=12), 3)
   # One Brax training step = one egokin iteration: same samples, minibatches.
@@ -82,8 +91,10 @@ def test_physics_overrides():
 
 @pytest.mark.slow
 def test_bench_brax_row(env):
-  row = uhc.bench_brax(env, TINY, iterations=1)
+  row = uhc.bench_brax(env, TINY, iterations=1, split=True)
   assert row["trainer"] == "brax" and row["wrap"] == "egokin"
+  assert row["rollout_s"] > 0
+  assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
   _check_rates(row)
   assert row["total_s"] > row["compile_s"]
   # Only the first of the 3 epochs compiles (no recompilation on epoch 2).

@@ -85,9 +85,47 @@ def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
   return float(np.median(times))
 
 
+def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
+                         seed: int = 0) -> float:
+  """Median seconds of Brax's own training rollout alone: one
+  `acting.generate_unroll` of `cfg.unroll_length` steps on
+  `wrap_for_training(BraxAdapter(env))` at `cfg.num_envs` envs, with the
+  policy of `brax_train_kwargs(cfg)`'s networks at initial weights and the
+  extra fields Brax's PPO collects, jitted by itself (the counterpart of
+  `rollout_seconds`); one untimed warm-up call after compiling."""
+  from brax.training import acting
+  from brax.training.acme import running_statistics, specs
+  from brax.training.agents.ppo import networks as ppo_networks
+  from egokin.envs import brax_adapter
+  wrapped = brax_adapter.wrap_for_training(brax_adapter.BraxAdapter(env))
+  nets = brax_train_kwargs(cfg, 1)["network_factory"](
+      env.observation_size, env.action_size,
+      preprocess_observations_fn=running_statistics.normalize)
+  k_pol, k_val, k_env, k_roll = jax.random.split(jax.random.PRNGKey(seed), 4)
+  params = (running_statistics.init_state(
+      specs.Array((env.observation_size,), jnp.dtype("float32"))),
+            nets.policy_network.init(k_pol), nets.value_network.init(k_val))
+  policy = ppo_networks.make_inference_fn(nets)(params)
+  state = jax.jit(wrapped.reset)(jax.random.split(k_env, cfg.num_envs))
+
+  def run(state, key):
+    return acting.generate_unroll(
+        wrapped, state, policy, key, cfg.unroll_length,
+        extra_fields=("truncation", "episode_metrics", "episode_done"))
+
+  compiled = jax.jit(run).lower(state, k_roll).compile()
+  jax.block_until_ready(compiled(state, k_roll))
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(state, k_roll))
+    times.append(time.perf_counter() - t0)
+  return float(np.median(times))
+
+
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                  warmup: int = 1, seed: int = 0, donate: bool = False,
-                 split: bool = False) -> dict:
+                 split: bool = False, scan: bool = False) -> dict:
   """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
   PPO iteration) at `cfg.num_envs` envs.
 
@@ -98,7 +136,9 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   (`make_train_step(..., donate=True)`, as Brax's epoch donates its states).
   `split`: also `rollout_s` (`rollout_seconds`, the rollout compiled alone)
   and `rest_s` = iteration_s - rollout_s (GAE, the SGD epochs, the
-  normaliser / sampler updates and the metrics).
+  normaliser / sampler updates and the metrics). `scan`: the `iterations`
+  run as one compiled `lax.scan` of the iteration, timed as a whole (as
+  Brax times its training epoch), instead of one call each.
   """
   from egokin.train.ppo import (distinct_buffers, make_train_state,
                                 make_train_step)
@@ -108,6 +148,14 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   jax.block_until_ready(ts)
   init_s = time.perf_counter() - t0
   train_step = make_train_step(env, cfg, donate=donate)
+  if scan:
+    one = train_step
+
+    def epoch(ts):
+      ts, metrics = jax.lax.scan(lambda t, _: one(t), ts, None,
+                                 length=iterations)
+      return ts, jax.tree.map(lambda m: m[-1], metrics)
+    train_step = jax.jit(epoch, donate_argnums=(0,) if donate else ())
   if donate:
     ts = distinct_buffers(ts)
   t0 = time.perf_counter()
@@ -117,12 +165,12 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
     ts, metrics = compiled(ts)
   jax.block_until_ready(ts)
   times = []
-  for _ in range(iterations):
+  for _ in range(1 if scan else iterations):
     t0 = time.perf_counter()
     ts, metrics = compiled(ts)
     jax.block_until_ready((ts, metrics))
     times.append(time.perf_counter() - t0)
-  dt = float(np.median(times))
+  dt = float(np.median(times)) / (iterations if scan else 1)
   reward = float(metrics["rollout/reward"])
   parts = {}
   if split:
@@ -134,7 +182,7 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "compile_s": compile_s, "init_s": init_s,
           "device_mem_gib": device_memory_gib(),
           "rollout_reward": reward if math.isfinite(reward) else None,
-          **parts, "donate": donate, "ppo": cfg.to_dict()}
+          **parts, "donate": donate, "scan": scan, "ppo": cfg.to_dict()}
 
 
 def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
@@ -215,7 +263,7 @@ def brax_jax_compat():
 
 
 def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
-               default_wrap: bool = False) -> dict:
+               default_wrap: bool = False, split: bool = False) -> dict:
   """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
 
   Timing: `brax_train_kwargs` makes ppo.train run BRAX_EPOCHS (3) training
@@ -231,7 +279,9 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   `ppo.train` call (setup, reset, all epochs). With `default_wrap` the
   adapter runs under Brax's default Episode + AutoReset wrappers
   (episode_length = the env's max_episode_steps) instead of
-  `brax_adapter.wrap_for_training`.
+  `brax_adapter.wrap_for_training`. `split`: also `rollout_s`
+  (`brax_rollout_seconds`: Brax's rollout compiled alone) and `rest_s` =
+  iteration_s - rollout_s, as egokin's row has them.
   """
   from brax.training.agents.ppo import train as ppo_train
   from egokin.envs import brax_adapter
@@ -259,6 +309,10 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   steady = epoch_s[-1]
   sps = reports[-1][1]["training/sps"]
   n_sub = env.cfg.physics.n_substeps
+  parts = {}
+  if split:
+    roll = brax_rollout_seconds(env, cfg, repeats=iterations)
+    parts = {"rollout_s": roll, "rest_s": steady / iterations - roll}
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
           "policy_steps_per_s": sps, "physics_steps_per_s": sps * n_sub,
@@ -266,7 +320,7 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "compile_s": max(walltimes[-2] - (BRAX_EPOCHS - 1) * steady, 0.0),
           "epoch_s": [float(t) for t in epoch_s], "total_s": total_s,
           "device_mem_gib": device_memory_gib(),
-          "wrap": "default" if default_wrap else "egokin",
+          "wrap": "default" if default_wrap else "egokin", **parts,
           "ppo": cfg.to_dict(),
           "brax_kwargs": {k: v for k, v in kwargs.items()
                           if isinstance(v, (int, float, str, bool))}}

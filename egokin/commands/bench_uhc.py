@@ -83,11 +83,13 @@ def _run(args) -> int:
     env_n = env.with_num_envs(n) if args.grouped else env
     if not args.skip_egokin:
       emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations,
-                               donate=args.donate, split=args.split),
+                               donate=args.donate, split=args.split,
+                               scan=args.scan),
             "grouped": args.grouped})
     if args.brax:
       try:
-        emit(uhc.bench_brax(env, cfg, iterations=args.iterations))
+        emit(uhc.bench_brax(env, cfg, iterations=args.iterations,
+                            split=args.split))
       except Exception as e:  # a failed Brax run is a result too
         print(f"brax    envs={n:<6} failed: {type(e).__name__}: {e}",
               flush=True)
@@ -113,7 +115,11 @@ def register(sub) -> None:
                  help="egokin's iteration donates its TrainState (as Brax's "
                       "epoch donates its states)")
   p.add_argument("--split", action="store_true",
-                 help="also time egokin's rollout alone (rollout_s, rest_s)")
+                 help="also time each trainer's rollout alone (rollout_s, "
+                      "rest_s)")
+  p.add_argument("--scan", action="store_true",
+                 help="egokin's timed iterations as one compiled lax.scan "
+                      "(as Brax times its training epoch)")
   p.add_argument("--skip-egokin", action="store_true",
                  help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",
