@@ -32,7 +32,11 @@ MAX_ABS_QVEL = 1e3
 IMPLS = ("jax", "warp")
 
 
-def put_model(m: mujoco.MjModel, device=None, impl: str = "jax") -> mjx.Model:
+WARP_GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
+
+
+def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
+              graph_mode: str = "WARP") -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -41,12 +45,20 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax") -> mjx.Model:
   nv = 75) elsewhere: on a 2-core CPU the dense MJX step of this model
   stalled. `impl="warp"`: MuJoCo Warp's kernels behind the same `mjx.step`
   (needs the `warp-lang` package, `pip install egokin[warp]`); its data
-  comes from `make_mjx_data(mx, m, max_envs)`.
+  comes from `make_mjx_data(mx, m, max_envs)`, and `graph_mode` (one of
+  WARP_GRAPH_MODES, `PhysicsOptions.warp_graph_mode`) picks how its CUDA
+  graphs are captured; the JAX implementation ignores it.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
   if impl == "warp":
-    return _quiet_iterations(mjx.put_model(m, device=device, impl="warp"))
+    if graph_mode not in WARP_GRAPH_MODES:
+      raise ValueError(f"Warp graph mode {graph_mode!r}: expected one of "
+                       f"{WARP_GRAPH_MODES} (PhysicsOptions.warp_graph_mode)")
+    import warp
+    mode = getattr(warp.JaxCallableGraphMode, graph_mode)
+    return _quiet_iterations(mjx.put_model(m, device=device, impl="warp",
+                                           graph_mode=mode))
   if (device.platform == "gpu"
       and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO):
     m = copy.copy(m)

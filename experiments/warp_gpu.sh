@@ -18,8 +18,9 @@
 # `uhc` (~460 s): `egokin bench uhc` PPO policy steps/s, egokin and Brax on
 # Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
 # batched estimation and physics on Warp (the 2026-12-24 H200 rows of
-# docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin plain and
-# with --donate, each with --split, then egokin --scan --donate; `estimate`
+# docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin --donate
+# with MJX's default and with staged Warp graphs, each with --split, then
+# egokin --scan --donate; `estimate`
 # (~400 s): batched estimation at 16,384 and 32,768 takes and the physics
 # alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
@@ -84,17 +85,20 @@ bench|uhc|gap|estimate)
       --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,
-    # then egokin plain and donating, every row with its trainer's rollout
-    # timed alone (--split); last, egokin's two iterations as one compiled
-    # scan (as Brax times its epoch), in what is left of ~570 s.
+    # then egokin donating (as `train uhc` does), with MJX's default CUDA
+    # graph mode and with staged graphs (one graph for any buffer
+    # addresses), every row with its trainer's rollout timed alone
+    # (--split); last, egokin's two iterations as one compiled scan (as
+    # Brax times its epoch), in what is left of ~570 s.
     W="--envs 16384 $A --physics mjx_impl=warp"
     t0=$(date +%s); left() { echo $(( 570 - $(date +%s) + t0 )); }
     timeout 170 $E bench uhc $W --brax --skip-egokin --split \
       --json "$OUT/uhc_bench_warp_brax_alone_16384_$CARD.json" 2>&1 | tail -1
-    timeout 160 $E bench uhc $W --split \
-      --json "$OUT/uhc_bench_warp_split_16384_$CARD.json" 2>&1 | tail -1
     timeout 150 $E bench uhc $W --split --donate \
       --json "$OUT/uhc_bench_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    timeout 150 $E bench uhc $W --split --donate \
+      --physics warp_graph_mode=WARP_STAGED \
+      --json "$OUT/uhc_bench_warp_staged_16384_$CARD.json" 2>&1 | tail -1
     timeout "$(left)" $E bench uhc $W --scan --donate \
       --json "$OUT/uhc_bench_warp_scan_16384_$CARD.json" 2>&1 | tail -1
   else

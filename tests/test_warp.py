@@ -40,6 +40,24 @@ def test_warp_matches_c_mujoco(warp_parity, scenario):
   assert err[9] <= 5e-3, err
 
 
+def test_warp_graph_mode_reaches_the_model():
+  import warp
+  scene_model = build_scene(()).model
+  assert (physics.put_model(scene_model, impl="warp").opt._impl.graph_mode
+          == warp.JaxCallableGraphMode.WARP)  # MJX's default, kept
+  staged = physics.put_model(scene_model, impl="warp",
+                             graph_mode="WARP_STAGED")
+  assert staged.opt._impl.graph_mode == warp.JaxCallableGraphMode.WARP_STAGED
+  with pytest.raises(ValueError, match="warp_graph_mode"):
+    physics.put_model(scene_model, impl="warp", graph_mode="staged")
+  # The env passes PhysicsOptions.warp_graph_mode on.
+  cfg = ImitationConfig(objects=(), physics=dataclasses.replace(
+      WARP, warp_graph_mode="NONE"))
+  env = bench_uhc.make_env((), clips=1, kinds=("walk",), min_seconds=2,
+                           max_seconds=2, config=cfg)
+  assert env.mx.opt._impl.graph_mode == warp.JaxCallableGraphMode.NONE
+
+
 def test_warp_data_shares_one_contact_buffer():
   scene_model = build_scene(()).model
   mx = physics.put_model(scene_model, impl="warp")

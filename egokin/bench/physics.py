@@ -98,7 +98,8 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
   """MJX, `envs` envs, `policy_steps` policy steps per jitted call."""
   scene = build_scene(objects, options=options)
   m = scene.model
-  mx = physics.put_model(m, impl=options.mjx_impl)
+  mx = physics.put_model(m, impl=options.mjx_impl,
+                         graph_mode=options.warp_graph_mode)
   n_sub = options.n_substeps
   root = int(scene.ids.pelvis)
 
