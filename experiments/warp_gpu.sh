@@ -99,8 +99,10 @@ bench|uhc|gap|estimate)
     timeout 150 $E bench uhc $W --split --donate \
       --physics warp_graph_mode=WARP_STAGED \
       --json "$OUT/uhc_bench_warp_staged_16384_$CARD.json" 2>&1 | tail -1
-    timeout "$(left)" $E bench uhc $W --scan --donate \
-      --json "$OUT/uhc_bench_warp_scan_16384_$CARD.json" 2>&1 | tail -1
+    if [ "$(left)" -gt 60 ]; then  # (timeout 0 would mean no limit)
+      timeout "$(left)" $E bench uhc $W --scan --donate \
+        --json "$OUT/uhc_bench_warp_scan_16384_$CARD.json" 2>&1 | tail -1
+    fi
   else
     # PPO end to end: egokin and Brax's ppo.train on Warp, then egokin on
     # the JAX implementation (the baseline), all at 16,384 envs.
