@@ -32,11 +32,11 @@ MAX_ABS_QVEL = 1e3
 IMPLS = ("jax", "warp")
 
 
-WARP_GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
+WARP_GRAPH_MODES = ("auto", "WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
 
 
 def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
-              graph_mode: str = "WARP") -> mjx.Model:
+              graph_mode: str = "auto") -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -47,7 +47,8 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
   (needs the `warp-lang` package, `pip install egokin[warp]`); its data
   comes from `make_mjx_data(mx, m, max_envs)`, and `graph_mode` (one of
   WARP_GRAPH_MODES, `PhysicsOptions.warp_graph_mode`) picks how its CUDA
-  graphs are captured; the JAX implementation ignores it.
+  graphs are captured ("auto": MJX's own choice, the only one that runs on
+  a CPU); the JAX implementation ignores it.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
@@ -55,8 +56,10 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
     if graph_mode not in WARP_GRAPH_MODES:
       raise ValueError(f"Warp graph mode {graph_mode!r}: expected one of "
                        f"{WARP_GRAPH_MODES} (PhysicsOptions.warp_graph_mode)")
-    import warp
-    mode = getattr(warp.JaxCallableGraphMode, graph_mode)
+    mode = None  # "auto": MJX decides (an explicit WARP fails on a CPU)
+    if graph_mode != "auto":
+      import warp
+      mode = getattr(warp.JaxCallableGraphMode, graph_mode)
     return _quiet_iterations(mjx.put_model(m, device=device, impl="warp",
                                            graph_mode=mode))
   if (device.platform == "gpu"

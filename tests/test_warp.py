@@ -42,9 +42,11 @@ def test_warp_matches_c_mujoco(warp_parity, scenario):
 
 def test_warp_graph_mode_reaches_the_model():
   import warp
+  from mujoco import mjx
   scene_model = build_scene(()).model
+  # "auto" keeps MJX's own choice (an explicit WARP does not run on a CPU).
   assert (physics.put_model(scene_model, impl="warp").opt._impl.graph_mode
-          == warp.JaxCallableGraphMode.WARP)  # MJX's default, kept
+          == mjx.put_model(scene_model, impl="warp").opt._impl.graph_mode)
   staged = physics.put_model(scene_model, impl="warp",
                              graph_mode="WARP_STAGED")
   assert staged.opt._impl.graph_mode == warp.JaxCallableGraphMode.WARP_STAGED

@@ -43,13 +43,14 @@ class PhysicsOptions:
   # Warp only: the most envs one batch of a model may run. Its contact
   # buffer, shared by the batch, is sized for this many envs.
   warp_max_envs: int = 16384
-  # Warp only: how MuJoCo Warp captures its CUDA graphs (a member of
-  # warp.JaxCallableGraphMode). "WARP" (MJX's default) replays a captured
-  # graph only for the buffer addresses it was captured with, so a jitted
-  # call whose buffers moved captures again; "WARP_STAGED" captures once
-  # against staging buffers (copies in and out inside the graph), reused for
-  # any addresses; "NONE" launches the kernels without a graph.
-  warp_graph_mode: str = "WARP"
+  # Warp only: how MuJoCo Warp captures its CUDA graphs. "auto": MJX's own
+  # choice (WARP on a GPU; the CPU takes no graph mode). Else a member of
+  # warp.JaxCallableGraphMode: "WARP" replays a captured graph only for the
+  # buffer addresses it was captured with, so a jitted call whose buffers
+  # moved captures again; "WARP_STAGED" captures once against staging
+  # buffers (copies in and out inside the graph), reused for any addresses;
+  # "NONE" launches the kernels without a graph.
+  warp_graph_mode: str = "auto"
 
   @property
   def control_dt(self) -> float:
