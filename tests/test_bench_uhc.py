@@ -47,6 +47,26 @@ def test_brax_adapter_reset(env):
   assert int(one.info["steps"]) == 0
 
 
+def test_brax_rollout_env_matches_the_trained_one(env):
+  # The rollout timed alone runs under the wrappers ppo.train used.
+  from brax.envs import wrappers
+  from egokin.envs import brax_adapter
+  mine = uhc.brax_training_env(env)
+  assert type(mine) is type(brax_adapter.wrap_for_training(
+      brax_adapter.BraxAdapter(env)))
+  default = uhc.brax_training_env(env, default_wrap=True)
+  assert isinstance(default, wrappers.training.AutoResetWrapper)
+  chain = [default]
+  while hasattr(chain[-1], "env"):
+    chain.append(chain[-1].env)
+  episode = [w for w in chain
+             if isinstance(w, wrappers.training.EpisodeWrapper)]
+  assert len(episode) == 1
+  assert episode[0].episode_length == env.cfg.max_episode_steps
+  assert isinstance(chain[-2], brax_adapter.BraxAdapter) and chain[-1] is env
+  assert not isinstance(mine, wrappers.training.AutoResetWrapper)
+
+
 def test_bench_egokin_row(env):
   row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0, split=True)
   _check_rates(row)
@@ -99,3 +119,11 @@ def test_bench_brax_row(env):
   assert row["total_s"] > row["compile_s"]
   # Only the first of the 3 epochs compiles (no recompilation on epoch 2).
   assert max(row["epoch_s"][1:]) < 0.1 * row["epoch_s"][0]
+
+
+def test_median_seconds_warms_up_once_then_times_each_call():
+  from egokin.bench import timing
+  calls = []
+  out = timing.median_seconds(lambda x: calls.append(x) or x, (3,), repeats=4)
+  assert calls == [3] * 5  # one untimed warm-up, then 4 timed calls
+  assert 0 <= out < 1.0

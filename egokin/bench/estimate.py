@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from egokin import config_json, estimate, kinematics, physics
+from egokin.bench import timing
 from egokin.model import build_scene
 from egokin.model import smpl_constants as C
 from egokin.motion import synthesize_library
@@ -104,13 +105,7 @@ def bare_physics(scene, qpos: np.ndarray, frames: int) -> float:
 
 def _ms_per_call(f, args, calls: int) -> float:
   """Median milliseconds of `f(*args)` (blocked on), after one warm call."""
-  jax.block_until_ready(f(*args))
-  times = []
-  for _ in range(calls):
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    times.append(time.perf_counter() - t0)
-  return 1e3 * float(np.median(times))
+  return 1e3 * timing.median_seconds(f, args, calls)
 
 
 def call_times(models: estimate.Models, inputs: dict, qpos0: np.ndarray,

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from egokin.bench import timing
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.motion import synthesize_library
 from egokin.train.config import PPOConfig
@@ -67,6 +68,13 @@ def _rates(env, samples: int, seconds: float) -> dict:
           "physics_steps_per_s": samples * n_sub / seconds}
 
 
+def _median_seconds(fn, args, repeats: int) -> float:
+  """Median wall seconds of `repeats` calls of `jax.jit(fn)` on `args`
+  (each blocked on), after compiling and one untimed warm-up call."""
+  compiled = jax.jit(fn).lower(*args).compile()
+  return timing.median_seconds(compiled, args, repeats)
+
+
 def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
   """Median seconds of one iteration's rollout alone on `ts`
   (`ppo.make_state_rollout`, the trainer's own, jitted by itself, its whole
@@ -74,30 +82,34 @@ def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
   warm-up call after compiling."""
   from egokin.train.ppo import make_state_rollout
   state_rollout = make_state_rollout(env, cfg)
-  run = lambda ts: state_rollout(ts, ts.key)  # noqa: E731
-  compiled = jax.jit(run).lower(ts).compile()
-  jax.block_until_ready(compiled(ts))
-  times = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(ts))
-    times.append(time.perf_counter() - t0)
-  return float(np.median(times))
+  return _median_seconds(lambda ts: state_rollout(ts, ts.key), (ts,), repeats)
+
+
+def brax_training_env(env, default_wrap: bool = False):
+  """`BraxAdapter(env)` wrapped as `bench_brax`'s `ppo.train` wraps it:
+  `brax_adapter.wrap_for_training`, or with `default_wrap` Brax's default
+  `envs.training.wrap` with episode_length = the env's max_episode_steps."""
+  from brax import envs as brax_envs
+  from egokin.envs import brax_adapter
+  adapter = brax_adapter.BraxAdapter(env)
+  if default_wrap:
+    return brax_envs.training.wrap(
+        adapter, episode_length=env.cfg.max_episode_steps)
+  return brax_adapter.wrap_for_training(adapter)
 
 
 def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
-                         seed: int = 0) -> float:
+                         seed: int = 0, default_wrap: bool = False) -> float:
   """Median seconds of Brax's own training rollout alone: one
-  `acting.generate_unroll` of `cfg.unroll_length` steps on
-  `wrap_for_training(BraxAdapter(env))` at `cfg.num_envs` envs, with the
-  policy of `brax_train_kwargs(cfg)`'s networks at initial weights and the
-  extra fields Brax's PPO collects, jitted by itself (the counterpart of
-  `rollout_seconds`); one untimed warm-up call after compiling."""
+  `acting.generate_unroll` of `cfg.unroll_length` steps at `cfg.num_envs`
+  envs on `brax_training_env(env, default_wrap)`, with the policy of
+  `brax_train_kwargs(cfg)`'s networks at initial weights and the extra fields Brax's PPO collects, jitted by itself (the
+  counterpart of `rollout_seconds`); one untimed warm-up call after
+  compiling."""
   from brax.training import acting
   from brax.training.acme import running_statistics, specs
   from brax.training.agents.ppo import networks as ppo_networks
-  from egokin.envs import brax_adapter
-  wrapped = brax_adapter.wrap_for_training(brax_adapter.BraxAdapter(env))
+  wrapped = brax_training_env(env, default_wrap)
   nets = brax_train_kwargs(cfg, 1)["network_factory"](
       env.observation_size, env.action_size,
       preprocess_observations_fn=running_statistics.normalize)
@@ -113,14 +125,7 @@ def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
         wrapped, state, policy, key, cfg.unroll_length,
         extra_fields=("truncation", "episode_metrics", "episode_done"))
 
-  compiled = jax.jit(run).lower(state, k_roll).compile()
-  jax.block_until_ready(compiled(state, k_roll))
-  times = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(state, k_roll))
-    times.append(time.perf_counter() - t0)
-  return float(np.median(times))
+  return _median_seconds(run, (state, k_roll), repeats)
 
 
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
@@ -280,7 +285,8 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   adapter runs under Brax's default Episode + AutoReset wrappers
   (episode_length = the env's max_episode_steps) instead of
   `brax_adapter.wrap_for_training`. `split`: also `rollout_s`
-  (`brax_rollout_seconds`: Brax's rollout compiled alone) and `rest_s` =
+  (`brax_rollout_seconds`: Brax's rollout compiled alone, under the same
+  wrappers) and `rest_s` =
   iteration_s - rollout_s, as egokin's row has them.
   """
   from brax.training.agents.ppo import train as ppo_train
@@ -311,7 +317,8 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   n_sub = env.cfg.physics.n_substeps
   parts = {}
   if split:
-    roll = brax_rollout_seconds(env, cfg, repeats=iterations)
+    roll = brax_rollout_seconds(env, cfg, repeats=iterations,
+                                default_wrap=default_wrap)
     parts = {"rollout_s": roll, "rest_s": steady / iterations - roll}
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
