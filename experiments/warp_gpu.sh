@@ -20,11 +20,14 @@
 # batched estimation and physics on Warp (the 2026-12-24 H200 rows of
 # docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin --donate
 # with MJX's default and with staged Warp graphs, each with --split, then
-# egokin --scan --donate; `estimate`
+# egokin --scan --donate; `profile` (~480 s): Brax alone, then egokin
+# --donate, each with one more iteration / epoch traced by jax.profiler
+# (`--profile`: per-process totals and top events in each row's JSON, the
+# traces left in /tmp/prof); `estimate`
 # (~400 s): batched estimation at 16,384 and 32,768 takes and the physics
 # alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
-what=${1:?bundle | stage | bench | uhc | gap | estimate}
+what=${1:?bundle | stage | bench | uhc | gap | profile | estimate}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -54,7 +57,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|estimate)
+bench|uhc|gap|profile|estimate)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -83,6 +86,15 @@ bench|uhc|gap|estimate)
     estimate_rows
     timeout 150 $E bench physics --skip-c --envs 16384 --impl warp \
       --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
+  elif [ "$what" = profile ]; then
+    # Where the fixed ~0.15 s an iteration between egokin and Brax goes
+    # (docs/BENCHMARKS.md, "The Brax gap on Warp, located"). The first row
+    # of a fresh machine compiles Warp's kernels too: it gets the longer cap.
+    W="--envs 16384 $A --physics mjx_impl=warp --profile /tmp/prof"
+    timeout 250 $E bench uhc $W --brax --skip-egokin \
+      --json "$OUT/uhc_profile_warp_brax_16384_$CARD.json" 2>&1 | tail -1
+    timeout 220 $E bench uhc $W --donate \
+      --json "$OUT/uhc_profile_warp_donate_16384_$CARD.json" 2>&1 | tail -1
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,
     # then egokin donating (as `train uhc` does), with MJX's default CUDA

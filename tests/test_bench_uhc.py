@@ -67,8 +67,14 @@ def test_brax_rollout_env_matches_the_trained_one(env):
   assert not isinstance(mine, wrappers.training.AutoResetWrapper)
 
 
-def test_bench_egokin_row(env):
-  row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0, split=True)
+def test_bench_egokin_row(env, tmp_path):
+  row = uhc.bench_egokin(env, TINY, iterations=1, warmup=0, split=True,
+                         profile_dir=str(tmp_path / "prof"))
+  # One more iteration traced after the timed one, summarised in the row.
+  prof = row["profile"]
+  assert prof["trace"].startswith(str(tmp_path / "prof"))
+  host = prof["processes"]["/host:CPU"]
+  assert host["total_ms"] > 0 and host["events"] >= len(host["top"]) > 0
   _check_rates(row)
   assert row["trainer"] == "egokin" and row["envs"] == 2
   assert row["ppo"]["num_envs"] == 2 and row["init_s"] > 0
@@ -110,8 +116,13 @@ def test_physics_overrides():
 
 
 @pytest.mark.slow
-def test_bench_brax_row(env):
-  row = uhc.bench_brax(env, TINY, iterations=1, split=True)
+def test_bench_brax_row(env, tmp_path):
+  row = uhc.bench_brax(env, TINY, iterations=1, split=True,
+                       profile_dir=str(tmp_path / "prof"))
+  # The traced epoch runs after the timed ones and is not among them.
+  assert len(row["epoch_s"]) == uhc.BRAX_EPOCHS
+  assert row["profile"]["epoch_s"] > 0
+  assert row["profile"]["processes"]["/host:CPU"]["total_ms"] > 0
   assert row["trainer"] == "brax" and row["wrap"] == "egokin"
   assert row["rollout_s"] > 0
   assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
@@ -127,3 +138,30 @@ def test_median_seconds_warms_up_once_then_times_each_call():
   out = timing.median_seconds(lambda x: calls.append(x) or x, (3,), repeats=4)
   assert calls == [3] * 5  # one untimed warm-up, then 4 timed calls
   assert 0 <= out < 1.0
+
+
+def test_profile_summary_by_hand():
+  from egokin.bench import profile
+  events = [
+      {"ph": "M", "pid": 1, "name": "process_name",
+       "args": {"name": "/device:GPU:0"}},
+      {"ph": "X", "pid": 1, "name": "gemm", "dur": 300.0},
+      {"ph": "X", "pid": 1, "name": "warp_step", "dur": 1500.0},
+      {"ph": "X", "pid": 1, "name": "gemm", "dur": 400.0},
+      {"ph": "i", "pid": 1, "name": "marker"},  # not a complete event
+      {"ph": "X", "pid": 7, "name": "python", "dur": 50.0},
+  ]
+  out = profile.summarize_events(events, top=1)
+  gpu = out["/device:GPU:0"]
+  assert gpu["total_ms"] == 2.2 and gpu["events"] == 3
+  assert gpu["top"] == [{"name": "warp_step", "ms": 1.5, "count": 1}]
+  assert out["pid 7"]["top"] == [{"name": "python", "ms": 0.05, "count": 1}]
+  both = profile.summarize_events(events)["/device:GPU:0"]["top"]
+  assert [e["name"] for e in both] == ["warp_step", "gemm"]
+  assert both[1] == {"name": "gemm", "ms": 0.7, "count": 2}
+
+
+def test_profile_names_a_folder_without_a_trace(tmp_path):
+  from egokin.bench import profile
+  with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+    profile.summarize(str(tmp_path))

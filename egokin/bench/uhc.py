@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from egokin.bench import timing
+from egokin.bench import profile, timing
 from egokin.envs.imitation import ImitationConfig, ImitationEnv
 from egokin.motion import synthesize_library
 from egokin.train.config import PPOConfig
@@ -130,7 +130,8 @@ def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
 
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                  warmup: int = 1, seed: int = 0, donate: bool = False,
-                 split: bool = False, scan: bool = False) -> dict:
+                 split: bool = False, scan: bool = False,
+                 profile_dir: str | None = None) -> dict:
   """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
   PPO iteration) at `cfg.num_envs` envs.
 
@@ -143,7 +144,10 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   and `rest_s` = iteration_s - rollout_s (GAE, the SGD epochs, the
   normaliser / sampler updates and the metrics). `scan`: the `iterations`
   run as one compiled `lax.scan` of the iteration, timed as a whole (as
-  Brax times its training epoch), instead of one call each.
+  Brax times its training epoch), instead of one call each. `profile_dir`:
+  one more call after the timed ones runs under `jax.profiler`
+  (`bench.profile.trace` into that folder), summarised in the row's
+  `profile` (`bench.profile.summarize`).
   """
   from egokin.train.ppo import (distinct_buffers, make_train_state,
                                 make_train_step)
@@ -178,9 +182,14 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   dt = float(np.median(times)) / (iterations if scan else 1)
   reward = float(metrics["rollout/reward"])
   parts = {}
+  if profile_dir:
+    with profile.trace(profile_dir):
+      ts, _ = compiled(ts)
+      jax.block_until_ready(ts)
+    parts["profile"] = profile.summarize(profile_dir)
   if split:
     roll = rollout_seconds(env, cfg, ts, repeats=iterations)
-    parts = {"rollout_s": roll, "rest_s": dt - roll}
+    parts.update(rollout_s=roll, rest_s=dt - roll)
   return {"trainer": "egokin", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
           **_rates(env, cfg.batch_size, dt), "iteration_s": dt,
@@ -190,9 +199,10 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           **parts, "donate": donate, "scan": scan, "ppo": cfg.to_dict()}
 
 
-def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
+def brax_train_kwargs(cfg: PPOConfig, iterations: int,
+                      epochs: int = BRAX_EPOCHS) -> dict:
   """Brax `ppo.train` settings matching `cfg`, for `iterations` PPO
-  iterations per training epoch, `BRAX_EPOCHS` epochs (the first compiles).
+  iterations per training epoch, `epochs` epochs (the first compiles).
 
   One Brax training step = one egokin iteration: batch_size =
   num_envs / num_minibatches sequences of unroll_length steps per minibatch,
@@ -218,8 +228,8 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int) -> dict:
       noise_std_type="log", init_noise_std=float(np.exp(cfg.log_std)))
   steps_per_iteration = cfg.num_envs * cfg.unroll_length
   return dict(
-      num_timesteps=BRAX_EPOCHS * iterations * steps_per_iteration,
-      num_evals=BRAX_EPOCHS + 1,  # progress_fn after each training epoch
+      num_timesteps=epochs * iterations * steps_per_iteration,
+      num_evals=epochs + 1,  # progress_fn after each training epoch
       run_evals=False, num_eval_envs=1, num_envs=cfg.num_envs,
       unroll_length=cfg.unroll_length,
       batch_size=cfg.num_envs // cfg.num_minibatches,
@@ -268,7 +278,8 @@ def brax_jax_compat():
 
 
 def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
-               default_wrap: bool = False, split: bool = False) -> dict:
+               default_wrap: bool = False, split: bool = False,
+               profile_dir: str | None = None) -> dict:
   """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
 
   Timing: `brax_train_kwargs` makes ppo.train run BRAX_EPOCHS (3) training
@@ -287,11 +298,15 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   `brax_adapter.wrap_for_training`. `split`: also `rollout_s`
   (`brax_rollout_seconds`: Brax's rollout compiled alone, under the same
   wrappers) and `rest_s` =
-  iteration_s - rollout_s, as egokin's row has them.
+  iteration_s - rollout_s, as egokin's row has them. `profile_dir`: one
+  more epoch after the timed ones runs under `jax.profiler` (traced from
+  the progress report before it to the end of `ppo.train`), summarised in
+  the row's `profile` as egokin's; the rates are of the epochs before it.
   """
   from brax.training.agents.ppo import train as ppo_train
   from egokin.envs import brax_adapter
-  kwargs = brax_train_kwargs(cfg, iterations)
+  epochs = BRAX_EPOCHS + (1 if profile_dir else 0)
+  kwargs = brax_train_kwargs(cfg, iterations, epochs)
   if default_wrap:
     kwargs["episode_length"] = env.cfg.max_episode_steps
   else:
@@ -301,25 +316,37 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   def progress(step, metrics):
     reports.append((int(step), {k: float(v) for k, v in metrics.items()
                                 if k.startswith("training/")}))
+    if profile_dir and len(reports) == BRAX_EPOCHS:
+      profile.start(profile_dir)
 
   t0 = time.perf_counter()
-  with brax_jax_compat():
-    ppo_train.train(environment=brax_adapter.BraxAdapter(env),
-                    progress_fn=progress, **kwargs)
+  try:
+    with brax_jax_compat():
+      ppo_train.train(environment=brax_adapter.BraxAdapter(env),
+                      progress_fn=progress, **kwargs)
+  finally:
+    if profile_dir and len(reports) >= BRAX_EPOCHS:
+      profile.stop()
   total_s = time.perf_counter() - t0
-  if len(reports) != BRAX_EPOCHS:
-    raise RuntimeError(f"expected {BRAX_EPOCHS} Brax progress reports, got "
+  if len(reports) != epochs:
+    raise RuntimeError(f"expected {epochs} Brax progress reports, got "
                        f"{reports}")
+  traced = reports[BRAX_EPOCHS:]
+  reports = reports[:BRAX_EPOCHS]
   walltimes = [m["training/walltime"] for _, m in reports]
   epoch_s = list(np.diff([0.0] + walltimes))
   steady = epoch_s[-1]
   sps = reports[-1][1]["training/sps"]
   n_sub = env.cfg.physics.n_substeps
   parts = {}
+  if traced:
+    parts["profile"] = {**profile.summarize(profile_dir),
+                        "epoch_s": traced[0][1]["training/walltime"]
+                        - walltimes[-1]}
   if split:
     roll = brax_rollout_seconds(env, cfg, repeats=iterations,
                                 default_wrap=default_wrap)
-    parts = {"rollout_s": roll, "rest_s": steady / iterations - roll}
+    parts.update(rollout_s=roll, rest_s=steady / iterations - roll)
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
           "policy_steps_per_s": sps, "physics_steps_per_s": sps * n_sub,

@@ -27,6 +27,13 @@ def _fmt_row(r: dict) -> str:
           + (f" mem={mem:.2f}GiB" if mem else ""))
 
 
+def _profile_dir(args, trainer: str, envs: int) -> str | None:
+  """--profile DIR: each row's trace in its own folder, DIR/TRAINER_ENVS."""
+  import os
+  return (os.path.join(args.profile, f"{trainer}_{envs}") if args.profile
+          else None)
+
+
 def imitation_config(physics_sets=()):
   """The default `ImitationConfig` with `--physics key=value` overrides of
   its `PhysicsOptions` (ValueError naming an unknown key or a bad value)."""
@@ -84,12 +91,14 @@ def _run(args) -> int:
     if not args.skip_egokin:
       emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations,
                                donate=args.donate, split=args.split,
-                               scan=args.scan),
+                               scan=args.scan,
+                               profile_dir=_profile_dir(args, "egokin", n)),
             "grouped": args.grouped})
     if args.brax:
       try:
         emit(uhc.bench_brax(env, cfg, iterations=args.iterations,
-                            split=args.split))
+                            split=args.split,
+                            profile_dir=_profile_dir(args, "brax", n)))
       except Exception as e:  # a failed Brax run is a result too
         print(f"brax    envs={n:<6} failed: {type(e).__name__}: {e}",
               flush=True)
@@ -120,6 +129,11 @@ def register(sub) -> None:
   p.add_argument("--scan", action="store_true",
                  help="egokin's timed iterations as one compiled lax.scan "
                       "(as Brax times its training epoch)")
+  p.add_argument("--profile", metavar="DIR",
+                 help="trace one more iteration (egokin) / epoch (Brax) "
+                      "after the timed ones with jax.profiler into "
+                      "DIR/TRAINER_ENVS; per-process totals and the top "
+                      "events go into each row's 'profile'")
   p.add_argument("--skip-egokin", action="store_true",
                  help="only Brax (with --brax), e.g. to split a run")
   p.add_argument("--objects", default="",
