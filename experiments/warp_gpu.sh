@@ -18,14 +18,13 @@
 # `uhc` (~460 s): `egokin bench uhc` PPO policy steps/s, egokin and Brax on
 # Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
 # batched estimation and physics on Warp (the 2026-12-24 H200 rows of
-# docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin --donate
-# with MJX's default and with staged Warp graphs, each with --split, then
-# egokin --scan --donate; `profile` (~480 s): Brax alone, then egokin
-# --donate, each with one more iteration / epoch traced by jax.profiler
-# (`--profile`: per-process totals and top events in each row's JSON, the
-# traces left in /tmp/prof); `estimate`
-# (~400 s): batched estimation at 16,384 and 32,768 takes and the physics
-# alone at 32,768 envs, all on Warp. JSON of each under $OUT.
+# docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin --donate,
+# each with --split, then egokin --scan --donate; `profile` (~470 s): Brax
+# alone, then egokin --donate, each with one more iteration / epoch traced
+# by jax.profiler (`--profile`: per-process totals and top events in each
+# row's JSON, the traces left in /tmp/prof); `estimate` (~400 s): batched
+# estimation at 16,384 and 32,768 takes and the physics alone at 32,768
+# envs, all on Warp. JSON of each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | estimate}
 CARD=${CARD:-gpu}
@@ -97,20 +96,19 @@ bench|uhc|gap|profile|estimate)
       --json "$OUT/uhc_profile_warp_donate_16384_$CARD.json" 2>&1 | tail -1
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,
-    # then egokin donating (as `train uhc` does), with MJX's default CUDA
-    # graph mode and with staged graphs (one graph for any buffer
-    # addresses), every row with its trainer's rollout timed alone
-    # (--split); last, egokin's two iterations as one compiled scan (as
-    # Brax times its epoch), in what is left of ~570 s.
+    # then egokin donating (as `train uhc` does), both with their
+    # trainer's rollout timed alone (--split); last, egokin's two
+    # iterations as one compiled scan (as Brax times its epoch), in what is
+    # left of ~570 s. (Staged Warp graphs, `--physics
+    # warp_graph_mode=WARP_STAGED`, were 16% slower on an H200.) The first
+    # row of a fresh machine compiles Warp's kernels too: on 2026-12-24 it
+    # ran out of a 170 s cap, so it gets 250 s.
     W="--envs 16384 $A --physics mjx_impl=warp"
     t0=$(date +%s); left() { echo $(( 570 - $(date +%s) + t0 )); }
-    timeout 170 $E bench uhc $W --brax --skip-egokin --split \
+    timeout 250 $E bench uhc $W --brax --skip-egokin --split \
       --json "$OUT/uhc_bench_warp_brax_alone_16384_$CARD.json" 2>&1 | tail -1
-    timeout 150 $E bench uhc $W --split --donate \
+    timeout 200 $E bench uhc $W --split --donate \
       --json "$OUT/uhc_bench_warp_donate_16384_$CARD.json" 2>&1 | tail -1
-    timeout 150 $E bench uhc $W --split --donate \
-      --physics warp_graph_mode=WARP_STAGED \
-      --json "$OUT/uhc_bench_warp_staged_16384_$CARD.json" 2>&1 | tail -1
     if [ "$(left)" -gt 60 ]; then  # (timeout 0 would mean no limit)
       timeout "$(left)" $E bench uhc $W --scan --donate \
         --json "$OUT/uhc_bench_warp_scan_16384_$CARD.json" 2>&1 | tail -1
