@@ -68,13 +68,6 @@ def _rates(env, samples: int, seconds: float) -> dict:
           "physics_steps_per_s": samples * n_sub / seconds}
 
 
-def _median_seconds(fn, args, repeats: int) -> float:
-  """Median wall seconds of `repeats` calls of `jax.jit(fn)` on `args`
-  (each blocked on), after compiling and one untimed warm-up call."""
-  compiled = jax.jit(fn).lower(*args).compile()
-  return timing.median_seconds(compiled, args, repeats)
-
-
 def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
   """Median seconds of one iteration's rollout alone on `ts`
   (`ppo.make_state_rollout`, the trainer's own, jitted by itself, its whole
@@ -82,7 +75,8 @@ def rollout_seconds(env, cfg: PPOConfig, ts, repeats: int = 3) -> float:
   warm-up call after compiling."""
   from egokin.train.ppo import make_state_rollout
   state_rollout = make_state_rollout(env, cfg)
-  return _median_seconds(lambda ts: state_rollout(ts, ts.key), (ts,), repeats)
+  compiled = jax.jit(lambda ts: state_rollout(ts, ts.key)).lower(ts).compile()
+  return timing.median_seconds(compiled, (ts,), repeats)
 
 
 def brax_training_env(env, default_wrap: bool = False):
@@ -99,13 +93,17 @@ def brax_training_env(env, default_wrap: bool = False):
 
 
 def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
-                         seed: int = 0, default_wrap: bool = False) -> float:
+                         seed: int = 0, default_wrap: bool = False,
+                         advance: int = 0) -> float:
   """Median seconds of Brax's own training rollout alone: one
   `acting.generate_unroll` of `cfg.unroll_length` steps at `cfg.num_envs`
   envs on `brax_training_env(env, default_wrap)`, with the policy of
-  `brax_train_kwargs(cfg)`'s networks at initial weights and the extra fields Brax's PPO collects, jitted by itself (the
-  counterpart of `rollout_seconds`); one untimed warm-up call after
-  compiling."""
+  `brax_train_kwargs(cfg)`'s networks at initial weights and the extra
+  fields Brax's PPO collects, jitted by itself (the counterpart of
+  `rollout_seconds`). The timed state is the reset one advanced by
+  `advance` unrolls of that policy (as `rollout_seconds` times the state
+  egokin's trainer reached, mid-episode, not a fresh reset); one untimed
+  warm-up call after compiling."""
   from brax.training import acting
   from brax.training.acme import running_statistics, specs
   from brax.training.agents.ppo import networks as ppo_networks
@@ -125,7 +123,10 @@ def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
         wrapped, state, policy, key, cfg.unroll_length,
         extra_fields=("truncation", "episode_metrics", "episode_done"))
 
-  return _median_seconds(run, (state, k_roll), repeats)
+  compiled = jax.jit(run).lower(state, k_roll).compile()
+  for k in jax.random.split(jax.random.fold_in(k_roll, 1), advance):
+    state, _ = compiled(state, k)
+  return timing.median_seconds(compiled, (state, k_roll), repeats)
 
 
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
@@ -297,7 +298,7 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   (episode_length = the env's max_episode_steps) instead of
   `brax_adapter.wrap_for_training`. `split`: also `rollout_s`
   (`brax_rollout_seconds`: Brax's rollout compiled alone, under the same
-  wrappers) and `rest_s` =
+  wrappers, from a state advanced as far as the timed epochs') and `rest_s` =
   iteration_s - rollout_s, as egokin's row has them. `profile_dir`: one
   more epoch after the timed ones runs under `jax.profiler` (traced from
   the progress report before it to the end of `ppo.train`), summarised in
@@ -344,8 +345,10 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                         "epoch_s": traced[0][1]["training/walltime"]
                         - walltimes[-1]}
   if split:
+    # From the state Brax's training would have reached by now.
     roll = brax_rollout_seconds(env, cfg, repeats=iterations,
-                                default_wrap=default_wrap)
+                                default_wrap=default_wrap,
+                                advance=len(reports) * iterations)
     parts.update(rollout_s=roll, rest_s=steady / iterations - roll)
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
