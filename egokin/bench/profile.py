@@ -27,18 +27,10 @@ def _options():
   return options
 
 
-@contextlib.contextmanager
-def trace(log_dir: str):
-  """`jax.profiler.trace` into `log_dir`, with a Perfetto JSON trace."""
-  import jax
-  with jax.profiler.trace(log_dir, create_perfetto_trace=True,
-                          profiler_options=_options()):
-    yield
-
-
 def start(log_dir: str) -> None:
-  """Starts the trace of `trace(log_dir)` where a `with` block cannot hold
-  it (a callback); `stop()` ends it."""
+  """Starts a trace into `log_dir` (`jax.profiler.start_trace`, with a
+  Perfetto JSON trace, without the Python tracer); `stop()` ends it. For a
+  callback, where a `with trace(...)` block cannot hold it."""
   import jax
   jax.profiler.start_trace(log_dir, create_perfetto_trace=True,
                            profiler_options=_options())
@@ -48,6 +40,16 @@ def stop() -> None:
   """Ends the trace `start` began (and writes it)."""
   import jax
   jax.profiler.stop_trace()
+
+
+@contextlib.contextmanager
+def trace(log_dir: str):
+  """`start(log_dir)` ... `stop()` around a `with` block."""
+  start(log_dir)
+  try:
+    yield
+  finally:
+    stop()
 
 
 def latest_trace(log_dir: str) -> str:
