@@ -19,12 +19,14 @@
 # Warp, egokin on JAX; `bench` (~450 s): parity of Warp against C MuJoCo,
 # batched estimation and physics on Warp (the 2026-12-24 H200 rows of
 # docs/BENCHMARKS.md); `gap` (~570 s): Brax alone, then egokin --donate,
-# each with --split, then egokin --scan --donate; `profile` (~470 s): Brax
-# alone, then egokin --donate, each with one more iteration / epoch traced
-# by jax.profiler (`--profile`: per-process totals and top events in each
-# row's JSON, the traces left in /tmp/prof); `estimate` (~400 s): batched
-# estimation at 16,384 and 32,768 takes and the physics alone at 32,768
-# envs, all on Warp. JSON of each under $OUT.
+# each with --split, then egokin --scan --donate; `profile` (~300 s on a
+# warm H100): Brax alone, then egokin --donate, each with one more
+# iteration / epoch traced by jax.profiler (`--profile`: per-process
+# totals, idle time and top events in each row's JSON; the raw traces
+# under $OUT too); since 2026-12-25 egokin's rows are timed at the
+# iterations Brax's are (`--warmup`'s default); `estimate` (~230 s on a
+# warm H100): batched estimation at 16,384 and 32,768 takes and the
+# physics alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | estimate}
 CARD=${CARD:-gpu}
@@ -94,6 +96,11 @@ bench|uhc|gap|profile|estimate)
       --json "$OUT/uhc_profile_warp_brax_16384_$CARD.json" 2>&1 | tail -1
     timeout 220 $E bench uhc $W --donate \
       --json "$OUT/uhc_profile_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    for t in brax egokin; do  # the raw traces too (a few MB each)
+      f=$(ls -t /tmp/prof/${t}_16384/plugins/profile/*/perfetto_trace.json.gz \
+          2>/dev/null | head -1)
+      [ -n "$f" ] && cp "$f" "$OUT/trace_${t}_16384_$CARD.json.gz"
+    done
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,
     # then egokin donating (as `train uhc` does), both with their

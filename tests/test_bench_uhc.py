@@ -81,6 +81,18 @@ def test_bench_egokin_row(env, tmp_path):
   assert row["policy_steps_per_s"] == pytest.approx(4 / row["iteration_s"])
   assert row["rollout_s"] > 0 and not row["donate"]
   assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
+  assert row["timed_from"] == 1 and len(row["iteration_times"]) == 1
+  assert row["iteration_times"][0] == row["iteration_s"]
+
+
+def test_egokin_is_timed_at_brax_s_iterations():
+  # Brax times the last of its 3 epochs: with 2 steps an epoch, iterations
+  # 5-6. egokin's default warm-up is 4 iterations (or 2 scanned calls of 2),
+  # so its timed iterations are 5-6 too.
+  assert uhc.BRAX_EPOCHS == 3 and uhc.brax_timed_from(2) == 5
+  assert uhc.aligned_warmup(2) + 1 == 5
+  assert uhc.aligned_warmup(2, scan=True) * 2 + 1 == 5
+  assert uhc.brax_timed_from(1) == uhc.aligned_warmup(1) + 1 == 3
 
 
 @pytest.mark.slow
@@ -89,6 +101,7 @@ def test_bench_egokin_scan_row(env):
   row = uhc.bench_egokin(env, TINY, iterations=2, warmup=0, scan=True)
   _check_rates(row)
   assert row["scan"] and row["iterations"] == 2
+  assert row["timed_from"] == 1 and len(row["iteration_times"]) == 1
   assert row["policy_steps_per_s"] == pytest.approx(4 / row["iteration_s"])
 
 
@@ -124,6 +137,7 @@ def test_bench_brax_row(env, tmp_path):
   assert row["profile"]["epoch_s"] > 0
   assert row["profile"]["processes"]["/host:CPU"]["total_ms"] > 0
   assert row["trainer"] == "brax" and row["wrap"] == "egokin"
+  assert row["timed_from"] == uhc.BRAX_EPOCHS  # 1 step an epoch, the last
   assert row["rollout_s"] > 0
   assert row["rest_s"] == pytest.approx(row["iteration_s"] - row["rollout_s"])
   _check_rates(row)
@@ -142,23 +156,41 @@ def test_median_seconds_warms_up_once_then_times_each_call():
 
 def test_profile_summary_by_hand():
   from egokin.bench import profile
+  w = "solve_cuda_kernel_forward"  # a MuJoCo Warp kernel's name
   events = [
       {"ph": "M", "pid": 1, "name": "process_name",
        "args": {"name": "/device:GPU:0"}},
-      {"ph": "X", "pid": 1, "name": "gemm", "dur": 300.0},
-      {"ph": "X", "pid": 1, "name": "warp_step", "dur": 1500.0},
-      {"ph": "X", "pid": 1, "name": "gemm", "dur": 400.0},
+      {"ph": "X", "pid": 1, "name": "gemm", "ts": 0.0, "dur": 300.0},
+      {"ph": "X", "pid": 1, "name": w, "ts": 500.0, "dur": 1500.0},
+      # overlaps the Warp kernel by 200 us (another stream)
+      {"ph": "X", "pid": 1, "name": "gemm", "ts": 1800.0, "dur": 400.0},
+      {"ph": "X", "pid": 1, "name": "MemcpyD2D", "ts": 2300.0, "dur": 100.0},
       {"ph": "i", "pid": 1, "name": "marker"},  # not a complete event
       {"ph": "X", "pid": 7, "name": "python", "dur": 50.0},
   ]
   out = profile.summarize_events(events, top=1)
   gpu = out["/device:GPU:0"]
-  assert gpu["total_ms"] == 2.2 and gpu["events"] == 3
-  assert gpu["top"] == [{"name": "warp_step", "ms": 1.5, "count": 1}]
+  assert gpu["total_ms"] == pytest.approx(2.3) and gpu["events"] == 4
+  assert gpu["top"] == [{"name": w, "ms": 1.5, "count": 1}]
+  # From 0 to 2,400 us; busy 300 + 1,500 + 200 (the overlap once) + 100.
+  assert gpu["span_ms"] == pytest.approx(2.4)
+  assert gpu["busy_ms"] == pytest.approx(2.1)
+  assert gpu["idle_ms"] == pytest.approx(0.3)
+  assert gpu["groups"] == pytest.approx({"memory": 0.1, "warp": 1.5,
+                                         "xla": 0.7})
   assert out["pid 7"]["top"] == [{"name": "python", "ms": 0.05, "count": 1}]
+  assert out["pid 7"]["span_ms"] == 0.0  # no timestamps: no span
   both = profile.summarize_events(events)["/device:GPU:0"]["top"]
-  assert [e["name"] for e in both] == ["warp_step", "gemm"]
+  assert [e["name"] for e in both] == [w, "gemm", "MemcpyD2D"]
   assert both[1] == {"name": "gemm", "ms": 0.7, "count": 2}
+
+
+def test_busy_time_counts_nested_spans_once():
+  from egokin.bench import profile
+  # [0, 10] holds [2, 5]; [8, 12] overlaps it; [20, 21] stands apart.
+  spans = [(8.0, 12.0), (0.0, 10.0), (2.0, 5.0), (20.0, 21.0)]
+  assert profile.busy_ms(spans) == pytest.approx(13.0 / 1e3)
+  assert profile.busy_ms([]) == 0.0
 
 
 def test_profile_names_a_folder_without_a_trace(tmp_path):

@@ -4,8 +4,10 @@
 create_perfetto_trace=True)`); `summarize(dir)` reads the newest
 `perfetto_trace.json.gz` under it and totals the duration of its complete
 ("X") events per process (`/host:CPU`, `/device:GPU:0`, ...) and per event
-name, so two trainers' iterations can be compared from a small JSON
-without the profiler's viewer (the raw trace stays in `dir`).
+name, with each process's span, busy and idle time and its kernels' time
+by group (MuJoCo Warp, copies, XLA), so two trainers' iterations can be
+compared from a small JSON without the profiler's viewer (the raw trace
+stays in `dir`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import contextlib
 import glob
 import gzip
 import json
+import math
 import os
 
 
@@ -63,30 +66,70 @@ def latest_trace(log_dir: str) -> str:
   return max(found, key=os.path.getmtime)
 
 
+def kernel_group(name: str) -> str:
+  """'warp' for a MuJoCo Warp kernel (`..._cuda_kernel_forward`), 'memory'
+  for a copy or fill (Memcpy*, memcpy*, Memset*, memset*), else 'xla'."""
+  if name.endswith("_cuda_kernel_forward"):
+    return "warp"
+  if name.lower().startswith(("memcpy", "memset")):
+    return "memory"
+  return "xla"
+
+
+def busy_ms(spans: list) -> float:
+  """Milliseconds covered by the union of (start, end) microsecond spans,
+  so overlapping or nested events count once."""
+  total, end = 0.0, -math.inf
+  for a, b in sorted(spans):
+    if b <= end:
+      continue
+    total += b - max(a, end)
+    end = b
+  return total / 1e3
+
+
 def summarize_events(events: list, top: int = 25) -> dict:
-  """{process name: {"total_ms", "events", "top": [{"name", "ms", "count"}]}}
-  from Chrome / Perfetto trace events: the complete ("X") events' `dur`
-  (microseconds) summed per process and per name, the `top` names by time
-  first. Processes are named by their "process_name" metadata events, else
+  """{process name: {"total_ms", "events", "span_ms", "busy_ms",
+  "idle_ms", "groups", "top": [{"name", "ms", "count"}]}} from Chrome /
+  Perfetto trace events: the complete ("X") events' `dur` (microseconds)
+  summed per process and per name, the `top` names by time first.
+  Processes are named by their "process_name" metadata events, else
   "pid N". Host events nest (a caller's span holds its callees'), so a
-  host process's total counts time more than once; a GPU stream's kernels
-  do not overlap."""
+  host process's total counts time more than once. `span_ms` runs from the
+  process's first event's start (`ts`) to its last one's end; `busy_ms` is
+  the time some event of it ran (the union of its events, each instant
+  once); `idle_ms` = span_ms - busy_ms: on a GPU, the time within the
+  traced work when no kernel or copy ran. `groups`: total_ms by
+  `kernel_group` of the event names (warp / memory / xla)."""
   names = {e["pid"]: e["args"]["name"] for e in events
            if e.get("ph") == "M" and e.get("name") == "process_name"}
   per = collections.defaultdict(lambda: collections.defaultdict(
       lambda: [0.0, 0]))
+  spans = collections.defaultdict(list)
   for e in events:
     if e.get("ph") != "X":
       continue
-    cell = per[names.get(e.get("pid"), f"pid {e.get('pid')}")][e["name"]]
-    cell[0] += float(e.get("dur", 0.0))
+    proc = names.get(e.get("pid"), f"pid {e.get('pid')}")
+    cell = per[proc][e["name"]]
+    dur = float(e.get("dur", 0.0))
+    cell[0] += dur
     cell[1] += 1
+    if "ts" in e:
+      spans[proc].append((float(e["ts"]), float(e["ts"]) + dur))
   out = {}
   for proc, by_name in sorted(per.items()):
     ranked = sorted(by_name.items(), key=lambda kv: -kv[1][0])
+    groups = collections.defaultdict(float)
+    for n, v in by_name.items():
+      groups[kernel_group(n)] += v[0] / 1e3
+    s = spans[proc]
+    span = (max(b for _, b in s) - min(a for a, _ in s)) / 1e3 if s else 0.0
+    busy = busy_ms(s)
     out[proc] = {
         "total_ms": sum(v[0] for v in by_name.values()) / 1e3,
         "events": sum(v[1] for v in by_name.values()),
+        "span_ms": span, "busy_ms": busy, "idle_ms": span - busy,
+        "groups": dict(sorted(groups.items())),
         "top": [{"name": n, "ms": v[0] / 1e3, "count": v[1]}
                 for n, v in ranked[:top]]}
   return out

@@ -129,18 +129,37 @@ def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
   return timing.median_seconds(compiled, (state, k_roll), repeats)
 
 
+def brax_timed_from(iterations: int) -> int:
+  """The first PPO iteration (1-based) of Brax's timed epoch (`bench_brax`:
+  the last of BRAX_EPOCHS epochs of `iterations` training steps each)."""
+  return (BRAX_EPOCHS - 1) * iterations + 1
+
+
+def aligned_warmup(iterations: int, scan: bool = False) -> int:
+  """egokin's untimed calls before its timed ones such that its timed
+  iterations are the ones Brax times (`brax_timed_from`): one call an
+  iteration, or with `scan` one call of `iterations`. The cost of an
+  iteration follows the states training has reached (on MuJoCo Warp the
+  solver stops when it converges), so both trainers are timed at the same
+  point of their runs."""
+  return BRAX_EPOCHS - 1 if scan else (BRAX_EPOCHS - 1) * iterations
+
+
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
-                 warmup: int = 1, seed: int = 0, donate: bool = False,
-                 split: bool = False, scan: bool = False,
+                 warmup: int | None = None, seed: int = 0,
+                 donate: bool = False, split: bool = False, scan: bool = False,
                  profile_dir: str | None = None) -> dict:
   """egokin's trainer: `make_train_state` + `make_train_step` (one jitted
   PPO iteration) at `cfg.num_envs` envs.
 
   compile_s is `lower().compile()` of the iteration (the train state's own
-  jitted construction is timed apart as init_s); `warmup` iterations run
-  untimed, then `iterations` are timed one by one (each blocked on) and the
-  median gives the rates. `donate`: the iteration donates its TrainState
-  (`make_train_step(..., donate=True)`, as Brax's epoch donates its states).
+  jitted construction is timed apart as init_s); `warmup` calls run
+  untimed (default `aligned_warmup`: as many iterations as Brax's row runs
+  before its timed epoch), then `iterations` are timed one by one (each
+  blocked on; `iteration_times`) and the median gives the rates;
+  `timed_from` is the first timed iteration (1-based). `donate`: the
+  iteration donates its TrainState (`make_train_step(..., donate=True)`, as
+  Brax's epoch donates its states).
   `split`: also `rollout_s` (`rollout_seconds`, the rollout compiled alone)
   and `rest_s` = iteration_s - rollout_s (GAE, the SGD epochs, the
   normaliser / sampler updates and the metrics). `scan`: the `iterations`
@@ -168,6 +187,8 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
     train_step = jax.jit(epoch, donate_argnums=(0,) if donate else ())
   if donate:
     ts = distinct_buffers(ts)
+  if warmup is None:
+    warmup = aligned_warmup(iterations, scan)
   t0 = time.perf_counter()
   compiled = train_step.lower(ts).compile()
   compile_s = time.perf_counter() - t0
@@ -197,6 +218,8 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "compile_s": compile_s, "init_s": init_s,
           "device_mem_gib": device_memory_gib(),
           "rollout_reward": reward if math.isfinite(reward) else None,
+          "iteration_times": [float(t) for t in times],
+          "timed_from": warmup * (iterations if scan else 1) + 1,
           **parts, "donate": donate, "scan": scan, "ppo": cfg.to_dict()}
 
 
@@ -303,6 +326,7 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   more epoch after the timed ones runs under `jax.profiler` (traced from
   the progress report before it to the end of `ppo.train`), summarised in
   the row's `profile` as egokin's; the rates are of the epochs before it.
+  `timed_from`: the first timed iteration (`brax_timed_from`).
   """
   from brax.training.agents.ppo import train as ppo_train
   from egokin.envs import brax_adapter
@@ -356,6 +380,7 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "iteration_s": steady / iterations,
           "compile_s": max(walltimes[-2] - (BRAX_EPOCHS - 1) * steady, 0.0),
           "epoch_s": [float(t) for t in epoch_s], "total_s": total_s,
+          "timed_from": brax_timed_from(iterations),
           "device_mem_gib": device_memory_gib(),
           "wrap": "default" if default_wrap else "egokin", **parts,
           "ppo": cfg.to_dict(),

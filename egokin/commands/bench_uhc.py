@@ -22,6 +22,7 @@ def _fmt_row(r: dict) -> str:
           f"policy/s={r['policy_steps_per_s']:>10.0f} "
           f"physics/s={r['physics_steps_per_s']:>11.0f} "
           f"iteration={r['iteration_s']:.3f}s compile={r['compile_s']:.1f}s"
+          + (f" from_it={r['timed_from']}" if "timed_from" in r else "")
           + (f" rollout={r['rollout_s']:.3f}s rest={r['rest_s']:.3f}s"
              if "rollout_s" in r else "")
           + (f" mem={mem:.2f}GiB" if mem else ""))
@@ -90,8 +91,8 @@ def _run(args) -> int:
     env_n = env.with_num_envs(n) if args.grouped else env
     if not args.skip_egokin:
       emit({**uhc.bench_egokin(env_n, cfg, iterations=args.iterations,
-                               donate=args.donate, split=args.split,
-                               scan=args.scan,
+                               warmup=args.warmup, donate=args.donate,
+                               split=args.split, scan=args.scan,
                                profile_dir=_profile_dir(args, "egokin", n)),
             "grouped": args.grouped})
     if args.brax:
@@ -117,6 +118,11 @@ def register(sub) -> None:
                  help="env counts (comma-separated)")
   p.add_argument("--iterations", type=int, default=3,
                  help="timed PPO iterations per env count")
+  p.add_argument("--warmup", type=int, default=None, metavar="N",
+                 help="egokin's untimed calls before the timed ones "
+                      "(default: as many iterations as Brax's row runs "
+                      "before its timed epoch, 2 x --iterations, so both "
+                      "are timed at the same iterations of training)")
   p.add_argument("--unroll", type=int, default=24, help="unroll length")
   p.add_argument("--brax", action="store_true",
                  help="also time Brax's ppo.train on the same env")
