@@ -95,7 +95,9 @@ def _device_memory() -> float | None:
 
 def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
               policy_steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
-  """MJX, `envs` envs, `policy_steps` policy steps per jitted call."""
+  """MJX, `envs` envs, `policy_steps` policy steps per jitted call. A Warp
+  model's contact buffer is sized for `envs` (the row's `warp_max_envs`,
+  whatever `options.warp_max_envs` says)."""
   scene = build_scene(objects, options=options)
   m = scene.model
   mx = physics.put_model(m, impl=options.mjx_impl,
@@ -130,7 +132,9 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
     times.append(time.perf_counter() - t0)
   dt = float(np.median(times))
   n_div = int(jnp.sum(physics.diverged(out.qpos, out.qvel)))
-  return {"backend": f"mjx-{options.mjx_impl}", "envs": envs, "compile_s": compile_s,
+  return {"backend": f"mjx-{options.mjx_impl}", "envs": envs,
+          "warp_max_envs": envs if options.mjx_impl == "warp" else None,
+          "compile_s": compile_s,
           "policy_steps_per_s": envs * policy_steps / dt,
           "physics_steps_per_s": envs * policy_steps * n_sub / dt,
           "device_mem_gib": _device_memory(), "diverged": n_div}

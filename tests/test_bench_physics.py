@@ -1,0 +1,18 @@
+"""`egokin bench physics`'s MJX row (CPU, JAX implementation, 2 envs)."""
+
+import pytest
+
+from egokin.bench import physics as bp
+from egokin.model.scene import PhysicsOptions
+
+
+@pytest.mark.slow  # ~40-70 s of compiling on 2 cores
+def test_bench_mjx_row():
+  row = bp.bench_mjx(PhysicsOptions(), envs=2, policy_steps=2, repeats=1)
+  assert row["backend"] == "mjx-jax" and row["envs"] == 2
+  assert row["warp_max_envs"] is None  # no Warp contact buffer
+  assert row["policy_steps_per_s"] > 0 and row["compile_s"] > 0
+  # 15 substeps of 450 Hz physics per 30 Hz policy step
+  assert row["physics_steps_per_s"] == pytest.approx(
+      15 * row["policy_steps_per_s"])
+  assert row["diverged"] == 0  # random controls from the rest pose
