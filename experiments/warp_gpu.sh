@@ -24,11 +24,13 @@
 # iteration / epoch traced by jax.profiler (`--profile`: per-process
 # totals, idle time and top events in each row's JSON; the raw traces
 # under $OUT too); since 2026-12-25 egokin's rows are timed at the
-# iterations Brax's are (`--warmup`'s default); `estimate` (~230 s on a
+# iterations Brax's are (`--warmup`'s default); `frozen` (~300 s): the
+# same pair with both learning rates 0, so both policies stay at their
+# initial ones and visit like states; `estimate` (~230 s on a
 # warm H100): batched estimation at 16,384 and 32,768 takes and the
 # physics alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
-what=${1:?bundle | stage | bench | uhc | gap | profile | estimate}
+what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | estimate}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -58,7 +60,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|profile|estimate)
+bench|uhc|gap|profile|frozen|estimate)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -87,6 +89,18 @@ bench|uhc|gap|profile|estimate)
     estimate_rows
     timeout 150 $E bench physics --skip-c --envs 16384 --impl warp \
       --json "$OUT/physics_warp_$CARD.json" 2>&1 | tail -2
+  elif [ "$what" = frozen ]; then
+    # The trainers' machinery alone: both learning rates 0, so neither
+    # policy moves from its initial one and both rollouts visit like
+    # states (on Warp the solver's work follows the states: the 2026-12-25
+    # profile found Brax's traced steps running 4x egokin's incremental
+    # Newton updates). The SGD epochs still run in full.
+    W="--envs 16384 $A --physics mjx_impl=warp --set policy_lr=0"
+    W="$W --set value_lr=0 --profile /tmp/prof_frozen"
+    timeout 250 $E bench uhc $W --brax --skip-egokin \
+      --json "$OUT/uhc_frozen_warp_brax_16384_$CARD.json" 2>&1 | tail -1
+    timeout 220 $E bench uhc $W --donate \
+      --json "$OUT/uhc_frozen_warp_donate_16384_$CARD.json" 2>&1 | tail -1
   elif [ "$what" = profile ]; then
     # Where the fixed ~0.15 s an iteration between egokin and Brax goes
     # (docs/BENCHMARKS.md, "The Brax gap on Warp, located"). The first row
