@@ -178,11 +178,33 @@ def test_profile_summary_by_hand():
   assert gpu["idle_ms"] == pytest.approx(0.3)
   assert gpu["groups"] == pytest.approx({"memory": 0.1, "warp": 1.5,
                                          "xla": 0.7})
+  # The idle 0.3 ms: 200 us after the first gemm, before the Warp kernel;
+  # 100 us after the second gemm (it ends last), before the copy.
+  assert gpu["gaps"] == [
+      {"after": "gemm", "before": w, "ms": pytest.approx(0.2), "count": 1},
+      {"after": "gemm", "before": "MemcpyD2D", "ms": pytest.approx(0.1),
+       "count": 1}]
   assert out["pid 7"]["top"] == [{"name": "python", "ms": 0.05, "count": 1}]
   assert out["pid 7"]["span_ms"] == 0.0  # no timestamps: no span
   both = profile.summarize_events(events)["/device:GPU:0"]["top"]
   assert [e["name"] for e in both] == [w, "gemm", "MemcpyD2D"]
   assert both[1] == {"name": "gemm", "ms": 0.7, "count": 2}
+
+
+def test_idle_gaps_group_by_the_events_around_them():
+  from egokin.bench import profile
+  # Two graph launches, each followed by a 50 us gap before a fusion; a
+  # nested event inside the first does not end it; one 10 us gap elsewhere.
+  spans = [(0.0, 100.0, "graph"), (20.0, 40.0, "inner"),
+           (150.0, 160.0, "fusion"), (170.0, 270.0, "graph"),
+           (320.0, 330.0, "fusion")]
+  gaps = profile.idle_gaps(spans)
+  assert gaps[0] == {"after": "graph", "before": "fusion",
+                     "ms": pytest.approx(0.1), "count": 2}
+  assert gaps[1] == {"after": "fusion", "before": "graph",
+                     "ms": pytest.approx(0.01), "count": 1}
+  assert profile.idle_gaps(spans, top=1) == gaps[:1]
+  assert profile.idle_gaps([]) == []
 
 
 def test_busy_time_counts_nested_spans_once():

@@ -88,6 +88,27 @@ def busy_ms(spans: list) -> float:
   return total / 1e3
 
 
+def idle_gaps(spans: list, top: int = 10) -> list:
+  """Where a process sat idle: the gaps between its events, grouped by the
+  event that ended last before the gap ("after") and the one that ended
+  it ("before"), the `top` groups by total time first, as [{"after",
+  "before", "ms", "count"}]. `spans`: (start, end, name) in microseconds;
+  overlapping or nested events count as one busy stretch, so the gaps'
+  total is span - busy (`summarize_events`' idle_ms)."""
+  per = collections.defaultdict(lambda: [0.0, 0])
+  end, last = -math.inf, None
+  for a, b, name in sorted(spans):
+    if a > end and last is not None:
+      cell = per[(last, name)]
+      cell[0] += a - end
+      cell[1] += 1
+    if b > end:
+      end, last = b, name
+  ranked = sorted(per.items(), key=lambda kv: -kv[1][0])
+  return [{"after": k[0], "before": k[1], "ms": v[0] / 1e3, "count": v[1]}
+          for k, v in ranked[:top]]
+
+
 def summarize_events(events: list, top: int = 25) -> dict:
   """{process name: {"total_ms", "events", "span_ms", "busy_ms",
   "idle_ms", "groups", "top": [{"name", "ms", "count"}]}} from Chrome /
@@ -99,7 +120,8 @@ def summarize_events(events: list, top: int = 25) -> dict:
   process's first event's start (`ts`) to its last one's end; `busy_ms` is
   the time some event of it ran (the union of its events, each instant
   once); `idle_ms` = span_ms - busy_ms: on a GPU, the time within the
-  traced work when no kernel or copy ran. `groups`: total_ms by
+  traced work when no kernel or copy ran; `gaps`: where that time fell
+  (`idle_gaps`, the 10 largest groups). `groups`: total_ms by
   `kernel_group` of the event names (warp / memory / xla)."""
   names = {e["pid"]: e["args"]["name"] for e in events
            if e.get("ph") == "M" and e.get("name") == "process_name"}
@@ -115,7 +137,7 @@ def summarize_events(events: list, top: int = 25) -> dict:
     cell[0] += dur
     cell[1] += 1
     if "ts" in e:
-      spans[proc].append((float(e["ts"]), float(e["ts"]) + dur))
+      spans[proc].append((float(e["ts"]), float(e["ts"]) + dur, e["name"]))
   out = {}
   for proc, by_name in sorted(per.items()):
     ranked = sorted(by_name.items(), key=lambda kv: -kv[1][0])
@@ -123,12 +145,14 @@ def summarize_events(events: list, top: int = 25) -> dict:
     for n, v in by_name.items():
       groups[kernel_group(n)] += v[0] / 1e3
     s = spans[proc]
-    span = (max(b for _, b in s) - min(a for a, _ in s)) / 1e3 if s else 0.0
-    busy = busy_ms(s)
+    span = (max(b for _, b, _ in s) - min(a for a, _, _ in s)) / 1e3 if s \
+        else 0.0
+    busy = busy_ms([(a, b) for a, b, _ in s])
     out[proc] = {
         "total_ms": sum(v[0] for v in by_name.values()) / 1e3,
         "events": sum(v[1] for v in by_name.values()),
         "span_ms": span, "busy_ms": busy, "idle_ms": span - busy,
+        "gaps": idle_gaps(s),
         "groups": dict(sorted(groups.items())),
         "top": [{"name": n, "ms": v[0] / 1e3, "count": v[1]}
                 for n, v in ranked[:top]]}
