@@ -207,6 +207,21 @@ def test_idle_gaps_group_by_the_events_around_them():
   assert profile.idle_gaps([]) == []
 
 
+def test_row_line_shows_the_traced_gpu_time():
+  from egokin.commands.bench_uhc import _fmt_row
+  row = {"trainer": "egokin", "envs": 16384, "policy_steps_per_s": 7e4,
+         "physics_steps_per_s": 1.05e6, "iteration_s": 3.7,
+         "compile_s": 40.0, "timed_from": 5,
+         "profile": {"processes": {
+             "/host:CPU": {"busy_ms": 9000.0, "idle_ms": 1.0},
+             "/device:GPU:0": {"busy_ms": 3130.0, "idle_ms": 560.0}}}}
+  line = _fmt_row(row)
+  assert "from_it=5" in line
+  assert line.endswith(" traced: gpu_busy=3.130s gpu_idle=0.560s")
+  del row["profile"]
+  assert "traced" not in _fmt_row(row)
+
+
 def test_busy_time_counts_nested_spans_once():
   from egokin.bench import profile
   # [0, 10] holds [2, 5]; [8, 12] overlaps it; [20, 21] stands apart.

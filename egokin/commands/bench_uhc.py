@@ -16,6 +16,16 @@ import dataclasses
 import datetime
 
 
+def _fmt_traced(r: dict) -> str:
+  """The traced call's GPU busy and idle seconds (`--profile`), if any."""
+  procs = r.get("profile", {}).get("processes", {})
+  gpu = next((v for k, v in sorted(procs.items()) if "GPU" in k), None)
+  if not gpu or "busy_ms" not in gpu:
+    return ""
+  return (f" traced: gpu_busy={gpu['busy_ms'] / 1e3:.3f}s "
+          f"gpu_idle={gpu['idle_ms'] / 1e3:.3f}s")
+
+
 def _fmt_row(r: dict) -> str:
   mem = r.get("device_mem_gib")
   return (f"{r['trainer']:<7} envs={r['envs']:<6} "
@@ -25,7 +35,7 @@ def _fmt_row(r: dict) -> str:
           + (f" from_it={r['timed_from']}" if "timed_from" in r else "")
           + (f" rollout={r['rollout_s']:.3f}s rest={r['rest_s']:.3f}s"
              if "rollout_s" in r else "")
-          + (f" mem={mem:.2f}GiB" if mem else ""))
+          + (f" mem={mem:.2f}GiB" if mem else "") + _fmt_traced(r))
 
 
 def _profile_dir(args, trainer: str, envs: int) -> str | None:
