@@ -76,16 +76,35 @@ def kernel_group(name: str) -> str:
   return "xla"
 
 
+def _sweep(spans: list) -> tuple:
+  """One pass over (start, end, name) microsecond spans in start order:
+  (the time covered by their union, each instant once; {(after, before):
+  [gap time, count]}, each gap between busy stretches keyed by the event
+  that ended last before it and the one that ended it)."""
+  busy, gaps = 0.0, collections.defaultdict(lambda: [0.0, 0])
+  end, last = -math.inf, None
+  for a, b, name in sorted(spans):
+    if b <= end:  # inside the current busy stretch
+      continue
+    if a > end and last is not None:
+      cell = gaps[(last, name)]
+      cell[0] += a - end
+      cell[1] += 1
+    busy += b - max(a, end)
+    end, last = b, name
+  return busy, gaps
+
+
+def _ranked_gaps(gaps: dict, top: int) -> list:
+  ranked = sorted(gaps.items(), key=lambda kv: -kv[1][0])
+  return [{"after": k[0], "before": k[1], "ms": v[0] / 1e3, "count": v[1]}
+          for k, v in ranked[:top]]
+
+
 def busy_ms(spans: list) -> float:
   """Milliseconds covered by the union of (start, end) microsecond spans,
   so overlapping or nested events count once."""
-  total, end = 0.0, -math.inf
-  for a, b in sorted(spans):
-    if b <= end:
-      continue
-    total += b - max(a, end)
-    end = b
-  return total / 1e3
+  return _sweep([(a, b, "") for a, b in spans])[0] / 1e3
 
 
 def idle_gaps(spans: list, top: int = 10) -> list:
@@ -95,18 +114,7 @@ def idle_gaps(spans: list, top: int = 10) -> list:
   "before", "ms", "count"}]. `spans`: (start, end, name) in microseconds;
   overlapping or nested events count as one busy stretch, so the gaps'
   total is span - busy (`summarize_events`' idle_ms)."""
-  per = collections.defaultdict(lambda: [0.0, 0])
-  end, last = -math.inf, None
-  for a, b, name in sorted(spans):
-    if a > end and last is not None:
-      cell = per[(last, name)]
-      cell[0] += a - end
-      cell[1] += 1
-    if b > end:
-      end, last = b, name
-  ranked = sorted(per.items(), key=lambda kv: -kv[1][0])
-  return [{"after": k[0], "before": k[1], "ms": v[0] / 1e3, "count": v[1]}
-          for k, v in ranked[:top]]
+  return _ranked_gaps(_sweep(spans)[1], top)
 
 
 def summarize_events(events: list, top: int = 25) -> dict:
@@ -147,12 +155,13 @@ def summarize_events(events: list, top: int = 25) -> dict:
     s = spans[proc]
     span = (max(b for _, b, _ in s) - min(a for a, _, _ in s)) / 1e3 if s \
         else 0.0
-    busy = busy_ms([(a, b) for a, b, _ in s])
+    busy_us, gaps = _sweep(s)  # one pass gives both
+    busy = busy_us / 1e3
     out[proc] = {
         "total_ms": sum(v[0] for v in by_name.values()) / 1e3,
         "events": sum(v[1] for v in by_name.values()),
         "span_ms": span, "busy_ms": busy, "idle_ms": span - busy,
-        "gaps": idle_gaps(s),
+        "gaps": _ranked_gaps(gaps, 10),
         "groups": dict(sorted(groups.items())),
         "top": [{"name": n, "ms": v[0] / 1e3, "count": v[1]}
                 for n, v in ranked[:top]]}
