@@ -142,7 +142,8 @@ def aligned_warmup(iterations: int, scan: bool = False) -> int:
   iteration follows the states training has reached (on MuJoCo Warp the
   solver stops when it converges), so both trainers are timed at the same
   point of their runs."""
-  return BRAX_EPOCHS - 1 if scan else (BRAX_EPOCHS - 1) * iterations
+  before = brax_timed_from(iterations) - 1  # iterations Brax runs first
+  return before // iterations if scan else before
 
 
 def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
