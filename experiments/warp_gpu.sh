@@ -77,6 +77,17 @@ bench|uhc|gap|profile|frozen|estimate)
         2>&1 | tail -1
     done
   }
+  profiled_pair() {  # $1: the JSON names' tag, $2: trace folder, $3...: flags
+    # Brax alone, then egokin donating, each in its own process, each with
+    # one more iteration / epoch traced. The first row of a fresh machine
+    # compiles Warp's kernels too: it gets the longer cap.
+    local tag=$1 prof=$2; shift 2
+    local w="--envs 16384 $A --physics mjx_impl=warp --profile $prof $*"
+    timeout 250 $E bench uhc $w --brax --skip-egokin \
+      --json "$OUT/uhc_${tag}_warp_brax_16384_$CARD.json" 2>&1 | tail -1
+    timeout 220 $E bench uhc $w --donate \
+      --json "$OUT/uhc_${tag}_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+  }
   if [ "$what" = estimate ]; then
     estimate_rows
     timeout 120 $E bench physics --skip-c --envs 32768 --impl warp \
@@ -95,21 +106,11 @@ bench|uhc|gap|profile|frozen|estimate)
     # states (on Warp the solver's work follows the states: the 2026-12-25
     # profile found Brax's traced steps running 4x egokin's incremental
     # Newton updates). The SGD epochs still run in full.
-    W="--envs 16384 $A --physics mjx_impl=warp --set policy_lr=0"
-    W="$W --set value_lr=0 --profile /tmp/prof_frozen"
-    timeout 250 $E bench uhc $W --brax --skip-egokin \
-      --json "$OUT/uhc_frozen_warp_brax_16384_$CARD.json" 2>&1 | tail -1
-    timeout 220 $E bench uhc $W --donate \
-      --json "$OUT/uhc_frozen_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    profiled_pair frozen /tmp/prof_frozen --set policy_lr=0 --set value_lr=0
   elif [ "$what" = profile ]; then
     # Where the fixed ~0.15 s an iteration between egokin and Brax goes
-    # (docs/BENCHMARKS.md, "The Brax gap on Warp, located"). The first row
-    # of a fresh machine compiles Warp's kernels too: it gets the longer cap.
-    W="--envs 16384 $A --physics mjx_impl=warp --profile /tmp/prof"
-    timeout 250 $E bench uhc $W --brax --skip-egokin \
-      --json "$OUT/uhc_profile_warp_brax_16384_$CARD.json" 2>&1 | tail -1
-    timeout 220 $E bench uhc $W --donate \
-      --json "$OUT/uhc_profile_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    # (docs/BENCHMARKS.md, "The Brax gap on Warp, located").
+    profiled_pair profile /tmp/prof
     for t in brax egokin; do  # the raw traces too (a few MB each)
       f=$(ls -t /tmp/prof/${t}_16384/plugins/profile/*/perfetto_trace.json.gz \
           2>/dev/null | head -1)
