@@ -36,7 +36,8 @@ WARP_GRAPH_MODES = ("auto", "WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
 
 
 def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
-              graph_mode: str = "auto") -> mjx.Model:
+              graph_mode: str = "auto",
+              graph_conditional: bool = True) -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -48,7 +49,10 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
   comes from `make_mjx_data(mx, m, max_envs)`, and `graph_mode` (one of
   WARP_GRAPH_MODES, `PhysicsOptions.warp_graph_mode`) picks how its CUDA
   graphs are captured ("auto": MJX's own choice, the only one that runs on
-  a CPU); the JAX implementation ignores it.
+  a CPU), and `graph_conditional` (`PhysicsOptions.warp_graph_conditional`)
+  whether the solver loops in a CUDA graph while node (True, MuJoCo Warp's
+  default) or runs its `iterations` passes unrolled; the JAX implementation
+  ignores both.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
@@ -60,8 +64,12 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
     if graph_mode != "auto":
       import warp
       mode = getattr(warp.JaxCallableGraphMode, graph_mode)
-    return _quiet_iterations(mjx.put_model(m, device=device, impl="warp",
-                                           graph_mode=mode))
+    mx = _quiet_iterations(mjx.put_model(m, device=device, impl="warp",
+                                         graph_mode=mode))
+    if not graph_conditional:
+      mx = mx.replace(opt=mx.opt.replace(
+          _impl=mx.opt._impl.replace(graph_conditional=False)))
+    return mx
   if (device.platform == "gpu"
       and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO):
     m = copy.copy(m)

@@ -26,11 +26,18 @@
 # under $OUT too); since 2026-12-25 egokin's rows are timed at the
 # iterations Brax's are (`--warmup`'s default); `frozen` (~300 s): the
 # same pair with both learning rates 0, so both policies stay at their
-# initial ones and visit like states; `estimate` (~230 s on a
+# initial ones and visit like states; `knobs` (~400 s): egokin's row
+# alone, profiled, as it is and under three launch settings (Warp's
+# WARP_STAGED_EX graphs, CUDA_DEVICE_MAX_CONNECTIONS=32, XLA's command
+# buffers off), each in its own process; `unrolled` (~480 s): egokin
+# as it is, egokin with the solver's while node unrolled
+# (`warp_graph_conditional=false`), Brax with it unrolled; `estimate`
+# (~230 s on a
 # warm H100): batched estimation at 16,384 and 32,768 takes and the
 # physics alone at 32,768 envs, all on Warp. JSON of each under $OUT.
 set -u
-what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | estimate}
+what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
+  | unrolled | estimate}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -60,7 +67,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|profile|frozen|estimate)
+bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -107,6 +114,45 @@ bench|uhc|gap|profile|frozen|estimate)
     # profile found Brax's traced steps running 4x egokin's incremental
     # Newton updates). The SGD epochs still run in full.
     profiled_pair frozen /tmp/prof_frozen --set policy_lr=0 --set value_lr=0
+  elif [ "$what" = knobs ]; then
+    # egokin's row alone, profiled, under settings that change how its CUDA
+    # graphs are launched: the 2026-12-25 traces show egokin's GPU stalled
+    # ~2 ms at the entry of the solver's while node in most physics steps
+    # (Brax's: 37 us), inside one graph launch. Each row in its own process:
+    # as it is; Warp's staging outside the graph; 32 hardware work queues;
+    # XLA's command buffers off.
+    w="--envs 16384 $A --physics mjx_impl=warp --donate"
+    timeout 250 $E bench uhc $w --profile /tmp/prof_k0 \
+      --json "$OUT/uhc_knob_default_16384_$CARD.json" 2>&1 | tail -1
+    timeout 120 $E bench uhc $w --physics warp_graph_mode=WARP_STAGED_EX \
+      --profile /tmp/prof_k1 \
+      --json "$OUT/uhc_knob_staged_ex_16384_$CARD.json" 2>&1 | tail -1
+    CUDA_DEVICE_MAX_CONNECTIONS=32 timeout 120 $E bench uhc $w \
+      --profile /tmp/prof_k2 \
+      --json "$OUT/uhc_knob_connections32_16384_$CARD.json" 2>&1 | tail -1
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= timeout 120 $E bench uhc $w \
+      --profile /tmp/prof_k3 \
+      --json "$OUT/uhc_knob_no_command_buffer_16384_$CARD.json" 2>&1 | tail -1
+  elif [ "$what" = unrolled ]; then
+    # The solver without its CUDA graph while node (`knobs` left its ~2 ms
+    # stall at the node's entry in place): egokin as it is (the first row of
+    # a fresh machine compiles Warp's kernels: the longer cap), egokin with
+    # the solver's passes unrolled, then Brax with them unrolled too.
+    w="--envs 16384 $A --physics mjx_impl=warp"
+    u="--physics warp_graph_conditional=false"
+    timeout 250 $E bench uhc $w --donate --profile /tmp/prof_u0 \
+      --json "$OUT/uhc_conditional_donate_16384_$CARD.json" 2>&1 | tail -1
+    timeout 130 $E bench uhc $w $u --donate --profile /tmp/prof_u1 \
+      --json "$OUT/uhc_unrolled_donate_16384_$CARD.json" 2>&1 | tail -1
+    timeout 170 $E bench uhc $w $u --brax --skip-egokin --profile /tmp/prof_u2 \
+      --json "$OUT/uhc_unrolled_brax_16384_$CARD.json" 2>&1 | tail -1
+    # The raw traces, for experiments/trace_solver.py and kernel-by-kernel
+    # comparisons (Brax's was not traced on 2026-12-25).
+    for t in u1/egokin u2/brax; do
+      f=$(ls -t /tmp/prof_${t}_16384/plugins/profile/*/perfetto_trace.json.gz \
+          2>/dev/null | head -1)
+      [ -n "$f" ] && cp "$f" "$OUT/trace_unrolled_${t#*/}_16384_$CARD.json.gz"
+    done
   elif [ "$what" = profile ]; then
     # Where the fixed ~0.15 s an iteration between egokin and Brax goes
     # (docs/BENCHMARKS.md, "The Brax gap on Warp, located").

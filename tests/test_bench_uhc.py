@@ -234,3 +234,41 @@ def test_profile_names_a_folder_without_a_trace(tmp_path):
   from egokin.bench import profile
   with pytest.raises(FileNotFoundError, match=str(tmp_path)):
     profile.summarize(str(tmp_path))
+
+
+def test_solver_loops_by_hand():
+  """Two physics steps with a period of 2: the first enters the solver's
+  while node and waits 500 us before its pass (one more conditional after
+  `_solve_done`); the second enters and goes on after 10 us, on another
+  stream."""
+  from egokin.bench import profile
+  k = "_kinematics_branch_ab_cuda_kernel_forward"
+  fill, cond = "void memtile_value_kernel<int>(int*)", \
+      "set_conditional_if_handle_kernel"
+  done, body = "_solve_done_cd_cuda_kernel_forward", "mul_m_kernel"
+  meta = [{"ph": "M", "pid": 1, "name": "process_name",
+           "args": {"name": "/device:GPU:0"}},
+          {"ph": "M", "pid": 1, "tid": 9, "name": "thread_name",
+           "args": {"name": "Stream #9"}},
+          {"ph": "M", "pid": 2, "name": "process_name",
+           "args": {"name": "/host:CPU"}}]
+
+  def x(name, ts, dur=1.0, tid=7, launch="1"):
+    return {"ph": "X", "pid": 1, "tid": tid, "name": name, "ts": ts,
+            "dur": dur, "args": {"correlation_id": launch}}
+  events = meta + [
+      x(k, 0.0), x(fill, 10.0), x(cond, 20.0), x(body, 521.0),
+      x(done, 530.0), x(cond, 540.0),
+      x(k, 600.0), x(fill, 610.0), x(cond, 620.0),
+      x(body, 631.0, tid=9, launch="2"),
+      {"ph": "X", "pid": 2, "tid": 1, "name": cond, "ts": 0.0, "dur": 1.0}]
+  out = profile.solver_loops(events, period=2)
+  assert out["steps"] == 2 and out["entries"] == 2
+  assert out["passes_per_step"] == pytest.approx(0.5)
+  assert out["entry_gap_us"]["over_200"] == 1
+  assert out["entry_gap_us"]["mean"] == pytest.approx(255.0)
+  assert out["entry_gap_by_substep_us"] == pytest.approx([500.0, 10.0])
+  assert out["body_streams"] == {"7": 1, "Stream #9": 1}
+  assert out["same_launch"] == 1  # the second step's body: another launch
+  with pytest.raises(ValueError, match="no GPU process"):
+    profile.solver_loops(meta[2:])

@@ -60,6 +60,26 @@ def test_warp_graph_mode_reaches_the_model():
   assert env.mx.opt._impl.graph_mode == warp.JaxCallableGraphMode.NONE
 
 
+def test_warp_graph_conditional_reaches_the_model():
+  """PhysicsOptions.warp_graph_conditional=False turns MuJoCo Warp's
+  solver while node into unrolled passes, in the model and through the env;
+  the default keeps MuJoCo Warp's own choice."""
+  from mujoco import mjx
+  scene_model = build_scene(()).model
+  assert (physics.put_model(scene_model, impl="warp")
+          .opt._impl.graph_conditional
+          == mjx.put_model(scene_model, impl="warp")
+          .opt._impl.graph_conditional)
+  assert not physics.put_model(scene_model, impl="warp",
+                               graph_conditional=False
+                               ).opt._impl.graph_conditional
+  cfg = ImitationConfig(objects=(), physics=dataclasses.replace(
+      WARP, warp_graph_conditional=False))
+  env = bench_uhc.make_env((), clips=1, kinds=("walk",), min_seconds=2,
+                           max_seconds=2, config=cfg)
+  assert env.mx.opt._impl.graph_conditional is False
+
+
 def test_warp_data_shares_one_contact_buffer():
   scene_model = build_scene(()).model
   mx = physics.put_model(scene_model, impl="warp")

@@ -101,7 +101,8 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
   scene = build_scene(objects, options=options)
   m = scene.model
   mx = physics.put_model(m, impl=options.mjx_impl,
-                         graph_mode=options.warp_graph_mode)
+                         graph_mode=options.warp_graph_mode,
+                         graph_conditional=options.warp_graph_conditional)
   n_sub = options.n_substeps
   root = int(scene.ids.pelvis)
 

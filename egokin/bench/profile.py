@@ -175,3 +175,72 @@ def summarize(log_dir: str, top: int = 25) -> dict:
     data = json.load(f)
   events = data["traceEvents"] if isinstance(data, dict) else data
   return {"trace": path, "processes": summarize_events(events, top)}
+
+
+# MuJoCo Warp's solver loop in a trace: each physics step launches one
+# `_kinematics_branch` kernel; the solver's CUDA graph while node is
+# entered by a fill of its condition (`memtile_value_kernel`) and the
+# node's `set_conditional_if_handle_kernel`, which runs again after each
+# pass's `_solve_done`.
+STEP_KERNEL = "_kinematics_branch"
+ENTRY_KERNEL = "void memtile_value_kernel"
+CONDITIONAL_KERNEL = "set_conditional_if_handle_kernel"
+
+
+def solver_loops(events: list, period: int = 15) -> dict:
+  """How the GPU ran MuJoCo Warp's solver loop in one trace's events.
+
+  On the GPU process (the one whose name holds "GPU"), in start order:
+  `steps`, the physics steps (`STEP_KERNEL` launches); `entries`, the
+  loop entries (a `CONDITIONAL_KERNEL` right after an `ENTRY_KERNEL`);
+  `passes_per_step`, the conditional's other launches (one after each
+  recorded pass) per step; `entry_gap_us`, the GPU's idle time from an
+  entry's conditional to the next event ({"median", "mean", "over_200"}:
+  how many exceed 200 us), also averaged by step index modulo `period`
+  (the substeps of a policy step: `entry_gap_by_substep_us`); and
+  `body_streams`, the thread (stream) names of the event after each
+  entry, with counts; `same_launch`, the entries whose next event has the
+  conditional's `correlation_id` (the same host launch, so any wait
+  between them is inside one CUDA graph's execution)."""
+  names = {e["pid"]: e["args"]["name"] for e in events
+           if e.get("ph") == "M" and e.get("name") == "process_name"}
+  threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in events
+             if e.get("ph") == "M" and e.get("name") == "thread_name"}
+  gpu = [p for p, n in names.items() if "GPU" in n]
+  if not gpu:
+    raise ValueError("solver_loops: no GPU process in the trace "
+                     f"(processes {sorted(names.values())})")
+  xs = sorted((e for e in events if e.get("ph") == "X"
+               and e.get("pid") == gpu[0] and "ts" in e),
+              key=lambda e: float(e["ts"]))
+  steps, passes, gaps, streams = -1, 0, [], collections.Counter()
+  same = 0
+  end = -math.inf
+  for i, e in enumerate(xs):
+    ts = float(e["ts"])
+    if e["name"].startswith(STEP_KERNEL):
+      steps += 1
+    prev = xs[i - 1]["name"] if i else ""
+    if prev.startswith(CONDITIONAL_KERNEL):
+      if i >= 2 and xs[i - 2]["name"].startswith(ENTRY_KERNEL):
+        gaps.append((max(steps, 0), max(0.0, ts - end)))
+        streams[threads.get((e["pid"], e["tid"]), str(e["tid"]))] += 1
+        corr = e.get("args", {}).get("correlation_id")
+        same += corr is not None and corr == xs[i - 1].get(
+            "args", {}).get("correlation_id")
+      else:
+        passes += 1
+    end = max(end, ts + float(e.get("dur", 0.0)))
+  steps += 1
+  g = sorted(v for _, v in gaps)
+  by = [[v for s, v in gaps if s % period == k] for k in range(period)]
+  return {
+      "steps": steps, "entries": len(gaps),
+      "passes_per_step": passes / steps if steps else 0.0,
+      "entry_gap_us": {
+          "median": g[len(g) // 2] if g else 0.0,
+          "mean": sum(g) / len(g) if g else 0.0,
+          "over_200": sum(v > 200.0 for v in g)},
+      "entry_gap_by_substep_us": [sum(v) / len(v) if v else 0.0
+                                  for v in by],
+      "body_streams": dict(streams.most_common()), "same_launch": same}

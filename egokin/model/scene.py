@@ -51,6 +51,12 @@ class PhysicsOptions:
   # buffers (copies in and out inside the graph), reused for any addresses;
   # "NONE" launches the kernels without a graph.
   warp_graph_mode: str = "auto"
+  # Warp only: whether the solver's loop is a CUDA graph conditional (while)
+  # node, which stops when every env has converged (MuJoCo Warp's default),
+  # or `iterations` unrolled passes whose kernels skip converged envs. The
+  # results are the same; on an H100 the conditional node's entry stalled
+  # the GPU ~2 ms in most of egokin's physics steps (docs/BENCHMARKS.md).
+  warp_graph_conditional: bool = True
 
   @property
   def control_dt(self) -> float:
