@@ -4,6 +4,8 @@ own ppo.train on it (CPU, tiny: humanoid-only scene, 2 envs, unroll 2)."""
 import math
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from egokin.bench import uhc
@@ -113,6 +115,43 @@ def test_brax_kwargs_match_egokin():
   assert kw["num_updates_per_batch"] == 10
   with pytest.raises(ValueError, match="divisible"):
     uhc.brax_train_kwargs(PPOConfig(num_envs=24, unroll_length=2), 1)
+
+
+def test_brax_networks_start_as_egokin_s():
+  """With init="egokin" Brax's policy starts as egokin's: orthogonal
+  hidden layers of gain sqrt(2) (W^T W = 2 I) and a mean layer of gain
+  0.01, so its initial mean actions are as small as egokin's; Brax's own
+  LeCun init gives them ~80x larger (0.48 against 0.006 rms here)."""
+  from brax.training.acme import running_statistics
+  from egokin.commands.bench_uhc import BRAX_INITS
+  from egokin.policies.networks import make_ppo_networks
+  assert BRAX_INITS == uhc.BRAX_INITS
+  cfg = PPOConfig(num_envs=4, unroll_length=2, num_minibatches=2,
+                  policy_hidden_sizes=(64, 32), value_hidden_sizes=(16,))
+  obs = jax.random.normal(jax.random.PRNGKey(1), (256, 40))
+
+  def brax_mean(init):
+    nets = uhc.brax_train_kwargs(cfg, 1, init=init)["network_factory"](
+        40, 12, preprocess_observations_fn=running_statistics.normalize)
+    params = nets.policy_network.init(jax.random.PRNGKey(0))
+    stats = running_statistics.init_state(
+        jax.ShapeDtypeStruct((40,), jnp.float32))
+    out = nets.policy_network.apply(stats, params, obs)
+    return params, out[0] if isinstance(out, tuple) else out  # (mean, std)
+
+  params, mean = brax_mean("egokin")
+  w0 = np.asarray(params["params"]["MLP_0"]["hidden_0"]["kernel"])
+  np.testing.assert_allclose(w0 @ w0.T, 2.0 * np.eye(40), atol=1e-4)
+  w_mean = np.asarray(params["params"]["Dense_0"]["kernel"])  # 32 x 12
+  np.testing.assert_allclose(w_mean.T @ w_mean, 1e-4 * np.eye(12),
+                             atol=1e-8)
+  egokin = make_ppo_networks(40, 12, cfg)
+  ours = egokin.policy_mean(egokin.init(jax.random.PRNGKey(0)), obs)
+  rms = lambda x: float(jnp.sqrt(jnp.mean(jnp.square(x))))
+  assert rms(mean) < 3 * rms(ours) and rms(ours) < 3 * rms(mean)
+  assert rms(brax_mean("brax")[1]) > 20 * rms(mean)
+  with pytest.raises(ValueError, match="init"):
+    uhc.brax_train_kwargs(cfg, 1, init="lecun")
 
 
 def test_physics_overrides():

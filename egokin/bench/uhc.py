@@ -94,7 +94,7 @@ def brax_training_env(env, default_wrap: bool = False):
 
 def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
                          seed: int = 0, default_wrap: bool = False,
-                         advance: int = 0) -> float:
+                         advance: int = 0, init: str = "egokin") -> float:
   """Median seconds of Brax's own training rollout alone: one
   `acting.generate_unroll` of `cfg.unroll_length` steps at `cfg.num_envs`
   envs on `brax_training_env(env, default_wrap)`, with the policy of
@@ -108,7 +108,7 @@ def brax_rollout_seconds(env, cfg: PPOConfig, repeats: int = 3,
   from brax.training.acme import running_statistics, specs
   from brax.training.agents.ppo import networks as ppo_networks
   wrapped = brax_training_env(env, default_wrap)
-  nets = brax_train_kwargs(cfg, 1)["network_factory"](
+  nets = brax_train_kwargs(cfg, 1, init=init)["network_factory"](
       env.observation_size, env.action_size,
       preprocess_observations_fn=running_statistics.normalize)
   k_pol, k_val, k_env, k_roll = jax.random.split(jax.random.PRNGKey(seed), 4)
@@ -224,8 +224,11 @@ def bench_egokin(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           **parts, "donate": donate, "scan": scan, "ppo": cfg.to_dict()}
 
 
+BRAX_INITS = ("egokin", "brax")
+
+
 def brax_train_kwargs(cfg: PPOConfig, iterations: int,
-                      epochs: int = BRAX_EPOCHS) -> dict:
+                      epochs: int = BRAX_EPOCHS, init: str = "egokin") -> dict:
   """Brax `ppo.train` settings matching `cfg`, for `iterations` PPO
   iterations per training epoch, `epochs` epochs (the first compiles).
 
@@ -237,6 +240,14 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int,
   std starting at exp(log_std) (egokin's is fixed). One Adam rate
   (policy_lr; egokin has one per network); no entropy term (egokin has
   none). Differences in the maths, not in the work per step.
+
+  `init`: "egokin" (default) initialises Brax's networks as egokin's
+  (`policies.networks.MLP`): orthogonal hidden layers of gain sqrt(2) and
+  a policy mean layer of gain 0.01, so at its first iterations (or with
+  the learning rates 0) Brax's policy moves the humanoid as egokin's does
+  and their rollouts visit like states; "brax": Brax's own default (LeCun
+  uniform), as the rows before 2026-12-25 ran. (Brax gives the value
+  network's last layer its hidden layers' init; egokin's has gain 1.)
   """
   from brax.training.agents.ppo import networks as ppo_networks
   from flax import linen
@@ -245,12 +256,26 @@ def brax_train_kwargs(cfg: PPOConfig, iterations: int,
                      f"num_minibatches ({cfg.num_minibatches})")
   activation = {"tanh": linen.tanh, "relu": linen.relu, "silu": linen.silu,
                 "elu": linen.elu}[cfg.activation]
+  if init not in BRAX_INITS:
+    raise ValueError(f"Brax network init {init!r}: expected one of "
+                     f"{BRAX_INITS}")
+  inits = {}
+  if init == "egokin":
+    ortho = jax.nn.initializers.orthogonal
+    hidden = {"scale": float(np.sqrt(2.0))}
+    inits = dict(policy_network_kernel_init_fn=ortho,
+                 policy_network_kernel_init_kwargs=hidden,
+                 mean_kernel_init_fn=ortho,
+                 mean_kernel_init_kwargs={"scale": 0.01},
+                 value_network_kernel_init_fn=ortho,
+                 value_network_kernel_init_kwargs=hidden)
   network_factory = functools.partial(
       ppo_networks.make_ppo_networks,
       policy_hidden_layer_sizes=tuple(cfg.policy_hidden_sizes),
       value_hidden_layer_sizes=tuple(cfg.value_hidden_sizes),
       activation=activation, distribution_type="normal",
-      noise_std_type="log", init_noise_std=float(np.exp(cfg.log_std)))
+      noise_std_type="log", init_noise_std=float(np.exp(cfg.log_std)),
+      **inits)
   steps_per_iteration = cfg.num_envs * cfg.unroll_length
   return dict(
       num_timesteps=epochs * iterations * steps_per_iteration,
@@ -304,7 +329,8 @@ def brax_jax_compat():
 
 def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
                default_wrap: bool = False, split: bool = False,
-               profile_dir: str | None = None) -> dict:
+               profile_dir: str | None = None,
+               init: str = "egokin") -> dict:
   """Brax's own `ppo.train` on `BraxAdapter(env)` with matching settings.
 
   Timing: `brax_train_kwargs` makes ppo.train run BRAX_EPOCHS (3) training
@@ -327,12 +353,14 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
   more epoch after the timed ones runs under `jax.profiler` (traced from
   the progress report before it to the end of `ppo.train`), summarised in
   the row's `profile` as egokin's; the rates are of the epochs before it.
-  `timed_from`: the first timed iteration (`brax_timed_from`).
+  `timed_from`: the first timed iteration (`brax_timed_from`). `init`:
+  how Brax's networks start (`brax_train_kwargs`), recorded as
+  `brax_init`.
   """
   from brax.training.agents.ppo import train as ppo_train
   from egokin.envs import brax_adapter
   epochs = BRAX_EPOCHS + (1 if profile_dir else 0)
-  kwargs = brax_train_kwargs(cfg, iterations, epochs)
+  kwargs = brax_train_kwargs(cfg, iterations, epochs, init=init)
   if default_wrap:
     kwargs["episode_length"] = env.cfg.max_episode_steps
   else:
@@ -373,7 +401,8 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
     # From the state Brax's training would have reached by now.
     roll = brax_rollout_seconds(env, cfg, repeats=iterations,
                                 default_wrap=default_wrap,
-                                advance=len(reports) * iterations)
+                                advance=len(reports) * iterations,
+                                init=init)
     parts.update(rollout_s=roll, rest_s=steady / iterations - roll)
   return {"trainer": "brax", "envs": cfg.num_envs,
           "unroll_length": cfg.unroll_length, "iterations": iterations,
@@ -383,7 +412,8 @@ def bench_brax(env: ImitationEnv, cfg: PPOConfig, iterations: int = 3,
           "epoch_s": [float(t) for t in epoch_s], "total_s": total_s,
           "timed_from": brax_timed_from(iterations),
           "device_mem_gib": device_memory_gib(),
-          "wrap": "default" if default_wrap else "egokin", **parts,
+          "wrap": "default" if default_wrap else "egokin",
+          "brax_init": init, **parts,
           "ppo": cfg.to_dict(),
           "brax_kwargs": {k: v for k, v in kwargs.items()
                           if isinstance(v, (int, float, str, bool))}}

@@ -26,6 +26,10 @@ def _fmt_traced(r: dict) -> str:
           f"gpu_idle={gpu['idle_ms'] / 1e3:.3f}s")
 
 
+# egokin.bench.uhc.BRAX_INITS, here without importing JAX for the parser.
+BRAX_INITS = ("egokin", "brax")
+
+
 def _fmt_row(r: dict) -> str:
   mem = r.get("device_mem_gib")
   return (f"{r['trainer']:<7} envs={r['envs']:<6} "
@@ -109,7 +113,8 @@ def _run(args) -> int:
       try:
         emit(uhc.bench_brax(env, cfg, iterations=args.iterations,
                             split=args.split,
-                            profile_dir=_profile_dir(args, "brax", n)))
+                            profile_dir=_profile_dir(args, "brax", n),
+                            init=args.brax_init))
       except Exception as e:  # a failed Brax run is a result too
         print(f"brax    envs={n:<6} failed: {type(e).__name__}: {e}",
               flush=True)
@@ -136,6 +141,11 @@ def register(sub) -> None:
   p.add_argument("--unroll", type=int, default=24, help="unroll length")
   p.add_argument("--brax", action="store_true",
                  help="also time Brax's ppo.train on the same env")
+  p.add_argument("--brax-init", choices=BRAX_INITS, default="egokin",
+                 help="how Brax's networks start: as egokin's (default: "
+                      "orthogonal, policy mean layer gain 0.01, so both "
+                      "rollouts visit like states) or Brax's own LeCun "
+                      "uniform (the rows before 2026-12-25)")
   p.add_argument("--donate", action="store_true",
                  help="egokin's iteration donates its TrainState (as Brax's "
                       "epoch donates its states)")
