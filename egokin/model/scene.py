@@ -54,8 +54,9 @@ class PhysicsOptions:
   # Warp only: whether the solver's loop is a CUDA graph conditional (while)
   # node, which stops when every env has converged (MuJoCo Warp's default),
   # or `iterations` unrolled passes whose kernels skip converged envs. The
-  # results are the same; on an H100 the conditional node's entry stalled
-  # the GPU ~2 ms in most of egokin's physics steps (docs/BENCHMARKS.md).
+  # results are the same. On an H100 a profile shows a ~2 ms wait at the
+  # node's entry in most physics steps; unrolled, it turns into as much GPU
+  # work, at the same speed (docs/BENCHMARKS.md).
   warp_graph_conditional: bool = True
 
   @property
