@@ -15,14 +15,19 @@ import json
 import os
 import sys
 
+from egokin.bench import profile
+
 
 def per_iteration(path: str) -> dict:
   row = json.load(open(path))["results"][0]
-  gpu = [v for k, v in row["profile"]["processes"].items() if "GPU" in k]
-  if not gpu:
-    raise SystemExit(f"{path}: no GPU process in results[0].profile")
+  procs = row["profile"]["processes"]
+  try:
+    gpu = procs[profile.gpu_process({k: k for k in procs},
+                                    f"{path}: results[0].profile")]
+  except ValueError as e:
+    raise SystemExit(str(e)) from None
   div = row["iterations"] if row["trainer"] == "brax" else 1
-  return {t["name"]: (t["ms"] / div, t["count"] / div) for t in gpu[0]["top"]}
+  return {t["name"]: (t["ms"] / div, t["count"] / div) for t in gpu["top"]}
 
 
 def main(argv=None) -> int:

@@ -11,7 +11,6 @@ per substep of a policy step), and the streams the loop's first kernel ran
 on.
 """
 import argparse
-import gzip
 import json
 import sys
 
@@ -25,10 +24,7 @@ def main(argv=None) -> int:
                  help="physics steps per policy step (default 15)")
   args = p.parse_args(argv)
   for path in args.traces:
-    with gzip.open(path, "rt") as f:
-      data = json.load(f)
-    events = data["traceEvents"] if isinstance(data, dict) else data
-    out = profile.solver_loops(events, args.period)
+    out = profile.solver_loops(profile.load_events(path), args.period)
     out["entry_gap_by_substep_us"] = [
         round(v, 1) for v in out["entry_gap_by_substep_us"]]
     print(json.dumps({"trace": path, **out}))

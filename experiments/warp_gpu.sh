@@ -84,6 +84,12 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
         2>&1 | tail -1
     done
   }
+  copy_trace() {  # $1: a --profile folder, $2: the name of its trace in $OUT
+    local f
+    f=$(ls -t "$1"/plugins/profile/*/perfetto_trace.json.gz 2>/dev/null \
+        | head -1)
+    [ -n "$f" ] && cp "$f" "$OUT/$2"
+  }
   profiled_pair() {  # $1: the JSON names' tag, $2: trace folder, $3...: flags
     # Brax alone, then egokin donating, each in its own process, each with
     # one more iteration / epoch traced. The first row of a fresh machine
@@ -114,6 +120,10 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
     # profile found Brax's traced steps running 4x egokin's incremental
     # Newton updates). The SGD epochs still run in full.
     profiled_pair frozen /tmp/prof_frozen --set policy_lr=0 --set value_lr=0
+    for t in brax egokin; do
+      copy_trace /tmp/prof_frozen/${t}_16384 \
+        "trace_frozen_${t}_16384_$CARD.json.gz"
+    done
   elif [ "$what" = knobs ]; then
     # egokin's row alone, profiled, under settings that change how its CUDA
     # graphs are launched: the 2026-12-25 traces show egokin's GPU stalled
@@ -149,18 +159,15 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
     # The raw traces, for experiments/trace_solver.py and kernel-by-kernel
     # comparisons (Brax's was not traced on 2026-12-25).
     for t in u1/egokin u2/brax; do
-      f=$(ls -t /tmp/prof_${t}_16384/plugins/profile/*/perfetto_trace.json.gz \
-          2>/dev/null | head -1)
-      [ -n "$f" ] && cp "$f" "$OUT/trace_unrolled_${t#*/}_16384_$CARD.json.gz"
+      copy_trace /tmp/prof_${t}_16384 \
+        "trace_unrolled_${t#*/}_16384_$CARD.json.gz"
     done
   elif [ "$what" = profile ]; then
     # Where the fixed ~0.15 s an iteration between egokin and Brax goes
     # (docs/BENCHMARKS.md, "The Brax gap on Warp, located").
     profiled_pair profile /tmp/prof
     for t in brax egokin; do  # the raw traces too (a few MB each)
-      f=$(ls -t /tmp/prof/${t}_16384/plugins/profile/*/perfetto_trace.json.gz \
-          2>/dev/null | head -1)
-      [ -n "$f" ] && cp "$f" "$OUT/trace_${t}_16384_$CARD.json.gz"
+      copy_trace /tmp/prof/${t}_16384 "trace_${t}_16384_$CARD.json.gz"
     done
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,

@@ -275,6 +275,29 @@ def test_profile_names_a_folder_without_a_trace(tmp_path):
     profile.summarize(str(tmp_path))
 
 
+def test_trace_events_load_from_either_form(tmp_path):
+  """A Perfetto trace holds an object with "traceEvents", a Chrome one may
+  be the bare list: both load to the same events, and the GPU process is
+  found by name (or named as missing)."""
+  import gzip
+  import json
+  from egokin.bench import profile
+  events = [{"ph": "M", "pid": 1, "name": "process_name",
+             "args": {"name": "/host:CPU"}},
+            {"ph": "M", "pid": 7, "name": "process_name",
+             "args": {"name": "/device:GPU:0"}},
+            {"ph": "X", "pid": 7, "name": "k", "ts": 1.0, "dur": 2.0}]
+  for name, data in (("a", {"traceEvents": events}), ("b", events)):
+    with gzip.open(tmp_path / f"{name}.json.gz", "wt") as f:
+      json.dump(data, f)
+    assert profile.load_events(str(tmp_path / f"{name}.json.gz")) == events
+  names = profile.process_names(events)
+  assert names == {1: "/host:CPU", 7: "/device:GPU:0"}
+  assert profile.gpu_process(names) == 7
+  with pytest.raises(ValueError, match=r"here: no GPU process .*host:CPU"):
+    profile.gpu_process({1: "/host:CPU"}, "here")
+
+
 def test_solver_loops_by_hand():
   """Two physics steps with a period of 2: the first enters the solver's
   while node and waits 500 us before its pass (one more conditional after

@@ -117,6 +117,30 @@ def idle_gaps(spans: list, top: int = 10) -> list:
   return _ranked_gaps(_sweep(spans)[1], top)
 
 
+def load_events(path: str) -> list:
+  """The events of a gzipped Chrome / Perfetto JSON trace (either a bare
+  list or an object with "traceEvents")."""
+  with gzip.open(path, "rt") as f:
+    data = json.load(f)
+  return data["traceEvents"] if isinstance(data, dict) else data
+
+
+def process_names(events: list) -> dict:
+  """{pid: name} from a trace's "process_name" metadata events."""
+  return {e["pid"]: e["args"]["name"] for e in events
+          if e.get("ph") == "M" and e.get("name") == "process_name"}
+
+
+def gpu_process(names: dict, where: str = "trace"):
+  """The first key of `names` ({key: process name}) whose name holds
+  "GPU"; else a ValueError naming `where` and the processes it has."""
+  for k, name in names.items():
+    if "GPU" in name:
+      return k
+  raise ValueError(f"{where}: no GPU process (processes "
+                   f"{sorted(names.values())})")
+
+
 def summarize_events(events: list, top: int = 25) -> dict:
   """{process name: {"total_ms", "events", "span_ms", "busy_ms",
   "idle_ms", "groups", "top": [{"name", "ms", "count"}]}} from Chrome /
@@ -131,8 +155,7 @@ def summarize_events(events: list, top: int = 25) -> dict:
   traced work when no kernel or copy ran; `gaps`: where that time fell
   (`idle_gaps`, the 10 largest groups). `groups`: total_ms by
   `kernel_group` of the event names (warp / memory / xla)."""
-  names = {e["pid"]: e["args"]["name"] for e in events
-           if e.get("ph") == "M" and e.get("name") == "process_name"}
+  names = process_names(events)
   per = collections.defaultdict(lambda: collections.defaultdict(
       lambda: [0.0, 0]))
   spans = collections.defaultdict(list)
@@ -171,10 +194,8 @@ def summarize_events(events: list, top: int = 25) -> dict:
 def summarize(log_dir: str, top: int = 25) -> dict:
   """`summarize_events` of the newest trace under `log_dir`, with its path."""
   path = latest_trace(log_dir)
-  with gzip.open(path, "rt") as f:
-    data = json.load(f)
-  events = data["traceEvents"] if isinstance(data, dict) else data
-  return {"trace": path, "processes": summarize_events(events, top)}
+  return {"trace": path,
+          "processes": summarize_events(load_events(path), top)}
 
 
 # MuJoCo Warp's solver loop in a trace: each physics step launches one
@@ -202,16 +223,12 @@ def solver_loops(events: list, period: int = 15) -> dict:
   entry, with counts; `same_launch`, the entries whose next event has the
   conditional's `correlation_id` (the same host launch, so any wait
   between them is inside one CUDA graph's execution)."""
-  names = {e["pid"]: e["args"]["name"] for e in events
-           if e.get("ph") == "M" and e.get("name") == "process_name"}
+  names = process_names(events)
   threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in events
              if e.get("ph") == "M" and e.get("name") == "thread_name"}
-  gpu = [p for p, n in names.items() if "GPU" in n]
-  if not gpu:
-    raise ValueError("solver_loops: no GPU process in the trace "
-                     f"(processes {sorted(names.values())})")
+  gpu = gpu_process(names, "solver_loops")
   xs = sorted((e for e in events if e.get("ph") == "X"
-               and e.get("pid") == gpu[0] and "ts" in e),
+               and e.get("pid") == gpu and "ts" in e),
               key=lambda e: float(e["ts"]))
   steps, passes, gaps, streams = -1, 0, [], collections.Counter()
   same = 0
