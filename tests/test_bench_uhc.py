@@ -191,6 +191,10 @@ def test_median_seconds_warms_up_once_then_times_each_call():
   out = timing.median_seconds(lambda x: calls.append(x) or x, (3,), repeats=4)
   assert calls == [3] * 5  # one untimed warm-up, then 4 timed calls
   assert 0 <= out < 1.0
+  calls.clear()  # compiled ahead of time: no warm-up
+  timing.median_seconds(lambda x: calls.append(x) or x, (3,), repeats=2,
+                        warmup=False)
+  assert calls == [3] * 2
 
 
 def test_profile_summary_by_hand():

@@ -13,8 +13,8 @@ from __future__ import annotations
 import time
 
 import jax
-import numpy as np
 
+from egokin.bench import timing
 from egokin.train import sweep as sweep_lib
 from egokin.train.config import PPOConfig
 
@@ -23,12 +23,8 @@ def _timed(fn, arg, repeats: int) -> tuple[float, float]:
   t0 = time.perf_counter()
   compiled = fn.lower(arg).compile()
   compile_s = time.perf_counter() - t0
-  times = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(arg))
-    times.append(time.perf_counter() - t0)
-  return float(np.median(times)), compile_s
+  return timing.median_seconds(compiled, (arg,), repeats,
+                               warmup=False), compile_s
 
 
 def bench_sweep(env, cfg: PPOConfig, members: int = 8, iterations: int = 2,
