@@ -455,6 +455,17 @@ def test_cli(takes, tmp_path, capsys):
   assert rc == 0
   assert [json.loads(r)["step"] for r in open(
       os.path.join(out, "metrics.jsonl"))] == [1, 2, 3]
+  # Resumed, a dyna run finds its supervised run and controller in its
+  # dyna.json; given ones win.
+  from egokin.commands.train_kinpoly import resumed_sources
+  run = tmp_path / "resumed"
+  run.mkdir()
+  (run / "dyna.json").write_text(json.dumps({"sl_run": "/a/sl",
+                                             "uhc": "/a/uhc"}))
+  assert resumed_sources(str(run), None, None) == ("/a/sl", "/a/uhc")
+  assert resumed_sources(str(run), "/b", None) == ("/b", "/a/uhc")
+  assert resumed_sources(None, None, None) == (None, None)
+  assert resumed_sources(out, None, None) == (None, None)  # an sl run
   # Alg. 2 starts from a supervised run: without --init it says so.
   rc = cli.main(["train", "kinpoly", "--stage", "dyna", "--data", path,
                  "--out", out])

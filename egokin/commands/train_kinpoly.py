@@ -14,12 +14,14 @@ Stages are the entries of `STAGES` (name -> function(args) -> exit code);
 `--stage dyna` (Alg. 2, `egokin.train.kinpoly_dyna`) starts from the
 supervised run --init SL_RUN and drives the UHC --uhc DIR (default the
 shipped assets/uhc); --config is a `DynaTrainConfig` JSON
-(experiments/kinpoly_dyna_*.json).
+(experiments/kinpoly_dyna_*.json). Resumed (`--resume RUN`), a dyna run
+takes --init and --uhc from RUN's dyna.json unless they are given.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -43,11 +45,25 @@ def _train_sl(args: argparse.Namespace) -> int:
   return 0
 
 
+def resumed_sources(resume, init, uhc):
+  """(init, uhc) for a dyna run: as given, else, when resuming, the
+  supervised run and controller the resumed run started from (its
+  dyna.json), so `--resume RUN` alone continues it."""
+  meta = os.path.join(resume, "dyna.json") if resume else None
+  if meta and (init is None or uhc is None) and os.path.isfile(meta):
+    with open(meta, encoding="utf-8") as f:
+      m = json.load(f)
+    init = init if init is not None else m.get("sl_run")
+    uhc = uhc if uhc is not None else m.get("uhc")
+  return init, uhc
+
+
 def _train_dyna(args: argparse.Namespace) -> int:
   # pylint: disable=import-outside-toplevel
   from egokin import config_json
   from egokin.train import kinpoly_dyna
   # pylint: enable=import-outside-toplevel
+  args.init, args.uhc = resumed_sources(args.resume, args.init, args.uhc)
   if args.init is None:
     print("egokin train kinpoly: --stage dyna needs --init SL_RUN (the "
           "supervised run Alg. 2 starts from)", file=sys.stderr)
@@ -88,9 +104,10 @@ def add_parser(train_sub) -> None:
                  "kinpoly_sl_*.json)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="override, e.g. batch_size=8 or policy.step_gru=256")
-  p.add_argument("--init", help="dyna: the supervised (sl) run to start from")
+  p.add_argument("--init", help="dyna: the supervised (sl) run to start "
+                 "from (resumed: the run's own, from its dyna.json)")
   p.add_argument("--uhc", help="dyna: UHC directory or run (default: "
-                 "assets/uhc)")
+                 "assets/uhc; resumed: the run's own)")
   p.add_argument("--out", required=True, help="run directory")
   p.add_argument("--resume", help="continue from the newest checkpoint in "
                  "RUN (may be --out)")
