@@ -14,7 +14,8 @@ and Sec. 4.1), whether the numbers here reproduce it:
 
 `check_claims(summaries, claims=ABLATION_CLAIMS)` checks Table 2's (Sec.
 4.2, measured in the paper on its real-world split): the full method
-(dyna-full, else kinpoly-dyna, its default run) beats each ablation
+(dyna-full; when it did not run, kinpoly-dyna stands for it, as the
+kinpoly-dyna of a full run would) beats each ablation
 (sl+uhc, dyna-sl-only, dyna-no-camera) on S_inter, E_cam, FS and PT, and
 the supervised part of Alg. 2 alone beats the UHC as post-processing on
 S_inter.

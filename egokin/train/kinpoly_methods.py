@@ -6,7 +6,9 @@ Table 1 ("main"):
   kinpoly-sl     the supervised policy (Alg. 1), kinematic closed loop from
                  pi_init (no physics: no S_inter)
   kinpoly-dyna   the dynamics-regulated policy (Alg. 2), closed loop with the
-                 UHC on C MuJoCo (`egokin.estimate.estimate_take`)
+                 UHC on C MuJoCo (`egokin.estimate.estimate_take`); the
+                 shipped one (assets/kinpoly/dyna) is Alg. 2 with the
+                 supervised updates only, the best held out (docs/KINPOLY.md)
 Table 2 ("ablation"):
   sl+uhc         the supervised policy's kinematic estimate, then tracked by
                  the UHC (physics as post-processing only)
@@ -14,11 +16,12 @@ Table 2 ("ablation"):
                  with ppo_epochs=0), closed loop with the UHC
   dyna-no-camera Alg. 2 without the camera-trajectory input (a run whose
                  policy has use_camera=false)
-  dyna-full      the full method (the kinpoly-dyna run)
+  dyna-full      the full method, PPO and supervised updates (a dyna run
+                 trained with the default ppo_epochs)
 
-Defaults are the shipped runs under assets/kinpoly/ (sl, dyna, dyna_sl_only,
-dyna_nocam) and assets/uhc; a missing one makes the method "skipped" with
-the reason. Every method that tracks with the UHC (all but kinpoly-sl) uses
+Defaults are the shipped runs under assets/kinpoly/ (sl; dyna, which is
+also dyna-sl-only's; dyna_nocam; dyna_full) and assets/uhc; a missing one
+makes the method "skipped" with the reason. Every method that tracks with the UHC (all but kinpoly-sl) uses
 the report's one UHC (`egokin report --uhc DIR`), so Table 2's rows differ
 only in the kinematic policy. Every method reads only the take's observations: features,
 `cam_pose` (else `head_pose` for the authors' data), the estimated
@@ -39,9 +42,9 @@ ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
 DEFAULTS = {"kinpoly-sl": os.path.join(ASSETS, "kinpoly", "sl"),
             "kinpoly-dyna": os.path.join(ASSETS, "kinpoly", "dyna"),
             "sl+uhc": os.path.join(ASSETS, "kinpoly", "sl"),
-            "dyna-sl-only": os.path.join(ASSETS, "kinpoly", "dyna_sl_only"),
+            "dyna-sl-only": os.path.join(ASSETS, "kinpoly", "dyna"),
             "dyna-no-camera": os.path.join(ASSETS, "kinpoly", "dyna_nocam"),
-            "dyna-full": os.path.join(ASSETS, "kinpoly", "dyna")}
+            "dyna-full": os.path.join(ASSETS, "kinpoly", "dyna_full")}
 
 
 def take_inputs(inputs) -> dict[str, np.ndarray]:
@@ -176,4 +179,4 @@ def register_methods(register) -> None:
       "dyna-no-camera", "ablation", "Alg. 2 without the camera trajectory",
       check=_without_camera))
   tracked("dyna-full", _dyna("dyna-full", "ablation",
-                             "Alg. 2, full (as kinpoly-dyna)"))
+                             "Alg. 2, full: PPO and supervised updates"))
