@@ -21,7 +21,6 @@ takes --init and --uhc from RUN's dyna.json unless they are given.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -49,12 +48,13 @@ def resumed_sources(resume, init, uhc):
   """(init, uhc) for a dyna run: as given, else, when resuming, the
   supervised run and controller the resumed run started from (its
   dyna.json), so `--resume RUN` alone continues it."""
-  meta = os.path.join(resume, "dyna.json") if resume else None
-  if meta and (init is None or uhc is None) and os.path.isfile(meta):
-    with open(meta, encoding="utf-8") as f:
-      m = json.load(f)
-    init = init if init is not None else m.get("sl_run")
-    uhc = uhc if uhc is not None else m.get("uhc")
+  if not resume or (init is not None and uhc is not None):
+    return init, uhc
+  # pylint: disable-next=import-outside-toplevel
+  from egokin.train import kinpoly_sl
+  sources = kinpoly_sl.dyna_sources(resume)
+  init = init if init is not None else sources.get("sl_run")
+  uhc = uhc if uhc is not None else sources.get("uhc")
   return init, uhc
 
 

@@ -793,19 +793,28 @@ def export_kinpoly(run_dir: str, out_dir: str) -> dict:
   return meta
 
 
+def dyna_sources(run_dir: str) -> dict:
+  """What a dyna run started from, read from its dyna.json: {"sl_run":
+  the supervised run or export of its --init, "uhc": the controller it
+  trains against} (keys it lacks left out). {} for a directory that is no
+  dyna run (no dyna.json)."""
+  meta = os.path.join(run_dir, DYNA_META)
+  if not os.path.isfile(meta):
+    return {}
+  with open(meta, encoding="utf-8") as f:
+    dyna = json.load(f)
+  return {k: dyna[k] for k in ("sl_run", "uhc") if dyna.get(k)}
+
+
 def _lineage(run_dir: str) -> dict:
   """What a dyna run started from, for its export.json: "init" (the path
   of its --init, dyna.json's sl_run), "uhc" (the controller it trained
   against) and, where the init is itself an export, "init_export" (that
   folder's export.json, so a chain of continued runs stays readable: each
   link names its run, step and what it came from). {} for an sl run."""
-  dyna_meta = os.path.join(run_dir, DYNA_META)
-  if not os.path.isfile(dyna_meta):
-    return {}
-  with open(dyna_meta) as f:
-    dyna = json.load(f)
-  out = {"uhc": dyna["uhc"]} if "uhc" in dyna else {}
-  init = dyna.get("sl_run")
+  sources = dyna_sources(run_dir)
+  out = {"uhc": sources["uhc"]} if "uhc" in sources else {}
+  init = sources.get("sl_run")
   if init:
     out["init"] = init
     init_meta = os.path.join(init, EXPORT_META)
