@@ -76,9 +76,13 @@ def test_the_no_camera_ablation_refuses_a_policy_that_reads_the_camera():
     methods.make_method("dyna-no-camera", km.DEFAULTS["kinpoly-dyna"])
   m = methods.make_method("dyna-sl-only", km.DEFAULTS["kinpoly-dyna"])
   assert m.simulated and m.table == "ablation"
+  # The shipped Alg. 2 run is both kinpoly-dyna and dyna-sl-only: a report
+  # runs it once (Method.same_as); another run is another method.
+  assert m.same_as == methods.make_method("kinpoly-dyna", None).same_as
   # The shipped default (assets/kinpoly/dyna_nocam) fits it.
   m = methods.make_method("dyna-no-camera", None)
   assert m.checkpoints[0] == km.DEFAULTS["dyna-no-camera"]
+  assert m.same_as != methods.make_method("kinpoly-dyna", None).same_as
 
 
 def test_fall_is_the_first_frame_with_the_head_below_half_a_metre(

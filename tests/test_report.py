@@ -87,20 +87,23 @@ def _missing_factory(checkpoint):
 SEEN_RUNS = []
 
 
-def _flaky_factory(checkpoint):
+def _flaky_factory(checkpoint, name="flaky-test"):
   """A repeatable simulated test method: the ground truth, but the humanoid
-  "falls" in run 1 of every take."""
+  "falls" in run 1 of every take. "twin-test" is the same method under
+  another name (`Method.same_as`)."""
   def predict(inputs):
     SEEN_RUNS.append((inputs.name, inputs.run, inputs.perturb))
     return {"qpos": np.array(inputs.take["qpos"], np.float64),
             "fell": inputs.run == 1, "resets": 0}
-  return methods.Method("flaky-test", predict, table="main", simulated=True,
-                        repeatable=True)
+  return methods.Method(name, predict, table="main", simulated=True,
+                        repeatable=True, same_as="flaky")
 
 
 methods.register_method("noisy-test", _noisy_factory, replace=True)
 methods.register_method("missing-test", _missing_factory, replace=True)
 methods.register_method("flaky-test", _flaky_factory, replace=True)
+methods.register_method(
+    "twin-test", lambda c: _flaky_factory(c, "twin-test"), replace=True)
 
 
 # ---------------------------------------------------------------------------
@@ -316,13 +319,20 @@ def test_report_repeats_closed_loops(data_dir, tmp_path, capsys):
   SEEN_RUNS.clear()
   out = tmp_path / "report"
   code = cli.main(["report", "--out", str(out), "--data", str(data_dir),
-                   "--methods", "ground-truth,flaky-test", "--videos", "0",
-                   "--repeats", "3", "--perturb", "1e-3"])
+                   "--methods", "ground-truth,flaky-test,twin-test",
+                   "--videos", "0", "--repeats", "3", "--perturb", "1e-3"])
   assert code == 0, capsys.readouterr().err
   (entry,) = json.loads((out / "results.json").read_text())["results"]
   assert sorted({(r, p) for _, r, p in SEEN_RUNS}) == [
       (0, 0.0), (1, 1e-3), (2, 1e-3)]
+  # twin-test predicts as flaky-test (same_as): it ran once, for both.
   assert len(SEEN_RUNS) == 3 * len(entry["takes"])
+  twin = entry["methods"]["twin-test"]
+  assert twin["same_as"] == "flaky-test"
+  assert twin["rows"] == entry["methods"]["flaky-test"]["rows"]
+  assert twin["repeats"] == entry["methods"]["flaky-test"]["repeats"]
+  assert "- twin-test: the rows of flaky-test" in (
+      out / "report.md").read_text()
   assert "repeats" not in entry["methods"]["ground-truth"]  # not repeatable
   rep = entry["methods"]["flaky-test"]["repeats"]
   # Only the sit take has an interaction: it succeeds in runs 0 and 2.

@@ -49,7 +49,7 @@ import dataclasses
 import functools
 import importlib
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from typing import Any
 
 import numpy as np
@@ -129,6 +129,10 @@ class Method:
     repeatable: its predict honours `TakeInputs.run` / `perturb` (the closed
       loops, whose outcome is chaotic in the start: `ReportConfig.repeats`
       runs them again from perturbed starts).
+    same_as: None, or a key shared by methods whose predictions are equal
+      on every take (one policy, one UHC, one start: the shipped Alg. 2 run
+      is both kinpoly-dyna and dyna-sl-only); a report runs the first of
+      them and gives its rows to the rest.
   """
 
   name: str
@@ -138,6 +142,7 @@ class Method:
   simulated: bool = False
   description: str = ""
   repeatable: bool = False
+  same_as: Hashable | None = None
 
   def __post_init__(self):
     if self.table not in TABLES:

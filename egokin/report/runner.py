@@ -257,7 +257,16 @@ def run_report(out_dir: str, sources: Sequence[Source],
         continue
       entry = {"dataset": src.label, "root": src.manifest.root,
                "split": split, "takes": names, "methods": {}}
+      first = {}  # Method.same_as -> the name of the method that ran
       for m in ready:
+        if m.same_as is not None and m.same_as in first:
+          ran = entry["methods"][first[m.same_as]]
+          entry["methods"][m.name] = {**ran, "same_as": first[m.same_as],
+                                      "checkpoints": list(m.checkpoints),
+                                      "videos": []}
+          continue
+        if m.same_as is not None:
+          first[m.same_as] = m.name
         rows, kept = evaluate_method(m, src, split, names, config.videos)
         good = [r for r in rows if "error" not in r]
         vids = [_video(out_dir, config, src, split, m.name, n, p)
@@ -410,6 +419,10 @@ def markdown(payload: dict, out_dir: str) -> str:
     if entry.get("plot"):
       out += [f"![success per action]({_rel(entry['plot'], out_dir)})", ""]
     for name, res in entry["methods"].items():
+      if res.get("same_as"):
+        out += [f"- {name}: the rows of {res['same_as']} (the same policy, "
+                "controller and starts; run once)"]
+        continue
       if res["errors"]:
         out += [f"- {name}: failed on {res['errors']} takes (see "
                 "results.json)"]

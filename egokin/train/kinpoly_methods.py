@@ -160,7 +160,9 @@ def _dyna(name: str, table: str, description: str, check=None):
     return methods.Method(name, predict,
                           checkpoints=(path, models.source["uhc"]),
                           table=table, simulated=True,
-                          description=description, repeatable=True)
+                          description=description, repeatable=True,
+                          same_as=("closed loop", os.path.realpath(path),
+                                   os.path.realpath(models.source["uhc"])))
   return factory
 
 
