@@ -14,6 +14,7 @@ envs count and reset them instead of letting NaNs propagate.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 
@@ -34,10 +35,39 @@ IMPLS = ("jax", "warp")
 
 WARP_GRAPH_MODES = ("auto", "WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
 
+# MuJoCo Warp factors the mass matrix per kinematic tree: scalar Cholesky up
+# to 6 dofs, tile (dense) Cholesky up to this many, sparse LDL above (its
+# types.M_BLOCK_DENSE_MAX). The humanoid is one tree of 75 dofs.
+WARP_DENSE_MASS_MAX = 64
+
+
+@contextlib.contextmanager
+def _warp_dense_mass_max(n: int):
+  """MuJoCo Warp's dense-factor limit set to `n` while its model or data
+  is made (both read the same per-tree layout)."""
+  from mujoco.mjx.third_party.mujoco_warp._src import types as wtypes  # pylint: disable=import-outside-toplevel
+  old = wtypes.M_BLOCK_DENSE_MAX
+  wtypes.M_BLOCK_DENSE_MAX = int(n)
+  try:
+    yield
+  finally:
+    wtypes.M_BLOCK_DENSE_MAX = old
+
+
+def put_model_for(m: mujoco.MjModel, options, impl: str | None = None,
+                  device=None) -> mjx.Model:
+  """`put_model` with a `PhysicsOptions`' implementation and Warp settings
+  (`impl` overrides `options.mjx_impl`)."""
+  return put_model(m, device=device, impl=impl or options.mjx_impl,
+                   graph_mode=options.warp_graph_mode,
+                   graph_conditional=options.warp_graph_conditional,
+                   dense_mass_max=options.warp_dense_mass_max)
+
 
 def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
               graph_mode: str = "auto",
-              graph_conditional: bool = True) -> mjx.Model:
+              graph_conditional: bool = True,
+              dense_mass_max: int = WARP_DENSE_MASS_MAX) -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -51,8 +81,10 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
   graphs are captured ("auto": MJX's own choice, the only one that runs on
   a CPU), and `graph_conditional` (`PhysicsOptions.warp_graph_conditional`)
   whether the solver loops in a CUDA graph while node (True, MuJoCo Warp's
-  default) or runs its `iterations` passes unrolled; the JAX implementation
-  ignores both.
+  default) or runs its `iterations` passes unrolled, and `dense_mass_max`
+  (`PhysicsOptions.warp_dense_mass_max`) up to how many dofs a kinematic
+  tree's mass matrix is factored densely (tile Cholesky) rather than by
+  sparse LDL; the JAX implementation ignores all three.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
@@ -64,8 +96,12 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
     if graph_mode != "auto":
       import warp
       mode = getattr(warp.JaxCallableGraphMode, graph_mode)
-    mx = _quiet_iterations(mjx.put_model(m, device=device, impl="warp",
-                                         graph_mode=mode))
+    if int(dense_mass_max) < 0:
+      raise ValueError(f"dense_mass_max {dense_mass_max}: expected >= 0 "
+                       "(PhysicsOptions.warp_dense_mass_max)")
+    with _warp_dense_mass_max(dense_mass_max):
+      mx = mjx.put_model(m, device=device, impl="warp", graph_mode=mode)
+    mx = _quiet_iterations(mx)
     if not graph_conditional:
       mx = mx.replace(opt=mx.opt.replace(
           _impl=mx.opt._impl.replace(graph_conditional=False)))
@@ -133,9 +169,27 @@ def make_mjx_data(mx: mjx.Model, m: mujoco.MjModel | None = None,
     raise ValueError("make_mjx_data: the Warp implementation needs the "
                      "compiled mujoco.MjModel (argument m)")
   sizes = jax_data_sizes(m)
-  return mjx.make_data(m, impl="warp",
-                       naconmax=max(1, sizes["contacts"] * max_envs),
-                       njmax=max(1, sizes["rows"]))
+  with _warp_dense_mass_max(_dense_mass_max_of(mx, m)):
+    return mjx.make_data(m, impl="warp",
+                         naconmax=max(1, sizes["contacts"] * max_envs),
+                         njmax=max(1, sizes["rows"]))
+
+
+def _dense_mass_max_of(mx: mjx.Model, m: mujoco.MjModel) -> int:
+  """The dense-factor limit `put_model` made the Warp model `mx` with: its
+  largest factor tile (every tree up to the limit got one, so the layout of
+  this value is the model's), checked against the model's layout; the
+  data's factor buffer must follow it."""
+  from mujoco.mjx.third_party.mujoco_warp._src import io as wio  # pylint: disable=import-outside-toplevel
+  n = max([int(t.size) for t in mx._impl.M_tiles] + [0])
+  with _warp_dense_mass_max(n):
+    layout = wio.m_block_layout(m)
+  if not np.array_equal(layout["dof_adr"],
+                        np.asarray(mx._impl.qLD_block_adr)):
+    raise ValueError("make_mjx_data: the Warp model's mass-matrix layout "
+                     "is not one m's trees give; make the model with "
+                     "physics.put_model from this m")
+  return n
 
 
 def check_batch(options, num_envs: int) -> None:

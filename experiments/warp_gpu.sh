@@ -34,10 +34,14 @@
 # (`warp_graph_conditional=false`), Brax with it unrolled; `estimate`
 # (~230 s on a
 # warm H100): batched estimation at 16,384 and 32,768 takes and the
-# physics alone at 32,768 envs, all on Warp. JSON of each under $OUT.
+# physics alone at 32,768 envs, all on Warp; `dense` (~500 s on a warm
+# H100): the mass matrix factored densely (warp_dense_mass_max=80) against
+# the sparse default: parity, the physics alone, batched estimation;
+# `denseuhc` (~550 s): `bench uhc` on Warp with the dense factor, egokin
+# and Brax, then egokin with the sparse one. JSON of each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
-  | unrolled | estimate}
+  | unrolled | estimate | dense | denseuhc}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -67,7 +71,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
+bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|denseuhc)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -92,16 +96,54 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
   }
   profiled_pair() {  # $1: the JSON names' tag, $2: trace folder, $3...: flags
     # Brax alone, then egokin donating, each in its own process, each with
-    # one more iteration / epoch traced. The first row of a fresh machine
-    # compiles Warp's kernels too: it gets the longer cap.
-    local tag=$1 prof=$2; shift 2
+    # one more iteration / epoch traced; then both raw traces into $OUT as
+    # trace_<tag>_{brax,egokin}_16384_<card>.json.gz (a few MB each). The
+    # first row of a fresh machine compiles Warp's kernels too: it gets the
+    # longer cap.
+    local tag=$1 prof=$2 t; shift 2
     local w="--envs 16384 $A --physics mjx_impl=warp --profile $prof $*"
     timeout 250 $E bench uhc $w --brax --skip-egokin \
       --json "$OUT/uhc_${tag}_warp_brax_16384_$CARD.json" 2>&1 | tail -1
     timeout 220 $E bench uhc $w --donate \
       --json "$OUT/uhc_${tag}_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    for t in brax egokin; do
+      copy_trace "$prof/${t}_16384" "trace_${tag}_${t}_16384_$CARD.json.gz"
+    done
   }
-  if [ "$what" = estimate ]; then
+  if [ "$what" = dense ]; then
+    # The humanoid's 75-dof mass matrix factored densely (tile Cholesky,
+    # PhysicsOptions.warp_dense_mass_max=80) against MuJoCo Warp's sparse
+    # LDL (its default limit, 64): the 2026-12-25 profiles put the sparse
+    # factor's kernel at ~47% of the physics. Parity against C MuJoCo,
+    # then the physics alone and batched estimation at 32,768, each
+    # sparse then dense.
+    D="--physics warp_dense_mass_max=80"
+    timeout 150 $E bench parity --steps 10 --impl warp --env-starts 8 $D \
+      --json "$OUT/parity_warp_dense_$CARD.json" 2>&1 | tail -9
+    for k in sparse dense; do
+      x=""; [ $k = dense ] && x="$D"
+      timeout 100 $E bench physics --skip-c --envs 32768 --impl warp $x \
+        --json "$OUT/physics_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
+    done
+    for k in sparse dense; do
+      x=""; [ $k = dense ] && x="--physics warp_dense_mass_max=80"
+      timeout 150 $E bench estimate --frames 30 --repeats 1 --batch 32768 \
+        --physics mjx_impl=warp $x \
+        --json "$OUT/estimate_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
+    done
+  elif [ "$what" = denseuhc ]; then
+    # PPO end to end on Warp at 16,384 envs, egokin donating (as `train
+    # uhc` does) and Brax's ppo.train, each with the dense mass factor
+    # (`dense`), then egokin with the sparse one as the baseline.
+    w="--envs 16384 $A --physics mjx_impl=warp"
+    D="--physics warp_dense_mass_max=80"
+    timeout 220 $E bench uhc $w $D --donate \
+      --json "$OUT/uhc_dense_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+    timeout 200 $E bench uhc $w $D --brax --skip-egokin \
+      --json "$OUT/uhc_dense_warp_brax_16384_$CARD.json" 2>&1 | tail -1
+    timeout 150 $E bench uhc $w --donate \
+      --json "$OUT/uhc_sparse_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+  elif [ "$what" = estimate ]; then
     estimate_rows
     timeout 120 $E bench physics --skip-c --envs 32768 --impl warp \
       --json "$OUT/physics_warp_32768_$CARD.json" 2>&1 | tail -2
@@ -120,10 +162,6 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
     # profile found Brax's traced steps running 4x egokin's incremental
     # Newton updates). The SGD epochs still run in full.
     profiled_pair frozen /tmp/prof_frozen --set policy_lr=0 --set value_lr=0
-    for t in brax egokin; do
-      copy_trace /tmp/prof_frozen/${t}_16384 \
-        "trace_frozen_${t}_16384_$CARD.json.gz"
-    done
   elif [ "$what" = knobs ]; then
     # egokin's row alone, profiled, under settings that change how its CUDA
     # graphs are launched: the 2026-12-25 traces show egokin's GPU stalled
@@ -166,9 +204,6 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate)
     # Where the fixed ~0.15 s an iteration between egokin and Brax goes
     # (docs/BENCHMARKS.md, "The Brax gap on Warp, located").
     profiled_pair profile /tmp/prof
-    for t in brax egokin; do  # the raw traces too (a few MB each)
-      copy_trace /tmp/prof/${t}_16384 "trace_${t}_16384_$CARD.json.gz"
-    done
   elif [ "$what" = gap ]; then
     # The Brax gap on Warp, each row in its own process: Brax alone first,
     # then egokin donating (as `train uhc` does), both with their

@@ -16,3 +16,21 @@ def test_bench_mjx_row():
   assert row["physics_steps_per_s"] == pytest.approx(
       15 * row["policy_steps_per_s"])
   assert row["diverged"] == 0  # random controls from the rest pose
+
+
+def test_bench_physics_options_take_any_physics_field():
+  """`egokin bench physics|parity --physics KEY=VALUE` sets any
+  PhysicsOptions field after the named flags; a bad key names the field."""
+  from egokin import cli
+  from egokin.commands import bench
+  parser = cli.build_parser()
+  args = parser.parse_args(["bench", "physics", "--impl", "warp",
+                            "--iterations", "2", "--physics",
+                            "warp_dense_mass_max=80"])
+  opt = bench._options(args)
+  assert (opt.mjx_impl, opt.iterations, opt.warp_dense_mass_max) == (
+      "warp", 2, 80)
+  args = parser.parse_args(["bench", "parity", "--physics",
+                            "warp_dense_mas_max=80"])
+  with pytest.raises(ValueError, match="did you mean"):
+    bench._options(args)

@@ -80,6 +80,52 @@ def test_warp_graph_conditional_reaches_the_model():
   assert env.mx.opt._impl.graph_conditional is False
 
 
+@pytest.fixture(scope="module")
+def dense_parity():
+  return parity.measure(dataclasses.replace(WARP, warp_dense_mass_max=80),
+                        n_steps=10)
+
+
+@pytest.mark.parametrize("scenario", parity.SCENARIOS)
+def test_dense_mass_factor_matches_c_mujoco(dense_parity, warp_parity,
+                                            scenario):
+  """The humanoid's 75-dof mass matrix factored densely (tile Cholesky)
+  instead of by sparse LDL: the same physics, within the parity bound and
+  close to the sparse factor's own trajectory."""
+  err = dense_parity["qpos_error"][scenario]
+  assert np.all(np.isfinite(err)) and err[9] <= 5e-3, err
+  i = parity.SCENARIOS.index(scenario)
+  np.testing.assert_allclose(dense_parity["mjx_qpos"][i],
+                             warp_parity["mjx_qpos"][i], atol=1e-3)
+
+
+def test_warp_dense_mass_max_reaches_the_model_and_data():
+  """PhysicsOptions.warp_dense_mass_max picks the humanoid's factor: sparse
+  LDL at MuJoCo Warp's default (64 < 75 dofs), one dense 75 x 75 tile at
+  80, in the model and in the data's factor buffer, through the env too."""
+  scene_model = build_scene(()).model
+  assert scene_model.nv == 75
+  sparse = physics.put_model(scene_model, impl="warp")
+  assert sparse._impl.qLD_block_total == 0
+  assert [t.size for t in sparse._impl.M_tiles] == []
+  cfg = ImitationConfig(objects=(), physics=dataclasses.replace(
+      WARP, warp_dense_mass_max=80))
+  env = bench_uhc.make_env((), clips=1, kinds=("walk",), min_seconds=2,
+                           max_seconds=2, config=cfg)
+  assert env.mx._impl.qLD_block_total == 75 * 75
+  assert [t.size for t in env.mx._impl.M_tiles] == [75]
+  assert env._data0._impl.qLD.shape[-1] == 75 * 75  # no LDL region
+  assert physics.make_mjx_data(sparse, scene_model)._impl.qLD.shape[-1] \
+      == scene_model.nC  # the LDL region only
+  # MuJoCo Warp's own limit is left as it was.
+  from mujoco.mjx.third_party.mujoco_warp._src import types as wtypes
+  assert wtypes.M_BLOCK_DENSE_MAX == physics.WARP_DENSE_MASS_MAX == 64
+  with pytest.raises(ValueError, match="warp_dense_mass_max"):
+    physics.put_model(scene_model, impl="warp", dense_mass_max=-1)
+  with pytest.raises(ValueError, match="mass-matrix layout"):
+    physics.make_mjx_data(env.mx, build_scene(["box"]).model)
+
+
 def test_warp_data_shares_one_contact_buffer():
   scene_model = build_scene(()).model
   mx = physics.put_model(scene_model, impl="warp")

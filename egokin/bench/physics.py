@@ -100,9 +100,7 @@ def bench_mjx(options: PhysicsOptions, envs: int, objects=(),
   whatever `options.warp_max_envs` says)."""
   scene = build_scene(objects, options=options)
   m = scene.model
-  mx = physics.put_model(m, impl=options.mjx_impl,
-                         graph_mode=options.warp_graph_mode,
-                         graph_conditional=options.warp_graph_conditional)
+  mx = physics.put_model_for(m, options)
   n_sub = options.n_substeps
   root = int(scene.ids.pelvis)
 

@@ -15,11 +15,12 @@ def _ints(text: str) -> list[int]:
 
 
 def _options(args):
+  from egokin import config_json
   from egokin.model.scene import PhysicsOptions
-  return PhysicsOptions(iterations=args.iterations,
-                        ls_iterations=args.ls_iterations,
-                        jacobian=args.jacobian, solver=args.solver,
-                        mjx_impl=args.impl)
+  return config_json.replace_from_strings(
+      PhysicsOptions(iterations=args.iterations,
+                     ls_iterations=args.ls_iterations, jacobian=args.jacobian,
+                     solver=args.solver, mjx_impl=args.impl), args.physics)
 
 
 def _fmt_row(r: dict) -> str:
@@ -103,6 +104,10 @@ def _common(p):
   p.add_argument("--solver", default="Newton", choices=["Newton", "CG"])
   p.add_argument("--impl", default="jax", choices=["jax", "warp"],
                  help="MJX implementation (warp: MuJoCo Warp, needs warp-lang)")
+  p.add_argument("--physics", action="append", default=[],
+                 metavar="KEY=VALUE",
+                 help="any other PhysicsOptions field (after the flags "
+                 "above), e.g. warp_dense_mass_max=80")
   p.add_argument("--json", help="write the results here")
 
 

@@ -164,9 +164,7 @@ class ImitationEnv:
     opt = config.physics
     # C MuJoCo physics keeps its state in MJX's JAX data container.
     impl = opt.mjx_impl if config.backend == "mjx" else "jax"
-    self.mx = physics.put_model(
-        m, impl=impl, graph_mode=opt.warp_graph_mode,
-        graph_conditional=opt.warp_graph_conditional)
+    self.mx = physics.put_model_for(m, opt, impl=impl)
     self._cpu = (physics.MujocoBatch(m, n_substeps=opt.n_substeps)
                  if config.backend == "mujoco" else None)
     self._data0 = physics.make_mjx_data(self.mx, m, opt.warp_max_envs)

@@ -58,6 +58,13 @@ class PhysicsOptions:
   # node's entry in most physics steps; unrolled, it turns into as much GPU
   # work, at the same speed (docs/BENCHMARKS.md).
   warp_graph_conditional: bool = True
+  # Warp only: up to how many dofs a kinematic tree's mass matrix is
+  # factored densely (tile Cholesky); larger trees take sparse LDL, one
+  # kernel per tree depth. 64 is MuJoCo Warp's own limit; the humanoid is
+  # one tree of 75 dofs, so >= 75 factors it densely. The physics is the
+  # same either way (tests/test_warp.py); the speed is measured in
+  # docs/BENCHMARKS.md.
+  warp_dense_mass_max: int = 64
 
   @property
   def control_dt(self) -> float:
