@@ -34,14 +34,16 @@
 # (`warp_graph_conditional=false`), Brax with it unrolled; `estimate`
 # (~230 s on a
 # warm H100): batched estimation at 16,384 and 32,768 takes and the
-# physics alone at 32,768 envs, all on Warp; `dense` (~500 s on a warm
+# physics alone at 32,768 envs, all on Warp; `dense` (461 s on a warm
 # H100): the mass matrix factored densely (warp_dense_mass_max=80) against
-# the sparse default: parity, the physics alone, batched estimation;
-# `denseuhc` (~550 s): `bench uhc` on Warp with the dense factor, egokin
-# and Brax, then egokin with the sparse one. JSON of each under $OUT.
+# the sparse default: parity, the physics alone, batched estimation (dense
+# was 35% slower, so PPO with it is not measured); `variants` (367 s on a
+# warm H100): the physics alone at 32,768 envs under each knob of
+# egokin.bench.physics.variants (solver iterations, contacts, Jacobian,
+# cone, CG). JSON of each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
-  | unrolled | estimate | dense | denseuhc}
+  | unrolled | estimate | dense | variants}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -71,7 +73,7 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|denseuhc)
+bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -113,8 +115,9 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|denseuhc)
   if [ "$what" = dense ]; then
     # The humanoid's 75-dof mass matrix factored densely (tile Cholesky,
     # PhysicsOptions.warp_dense_mass_max=80) against MuJoCo Warp's sparse
-    # LDL (its default limit, 64): the 2026-12-25 profiles put the sparse
-    # factor's kernel at ~47% of the physics. Parity against C MuJoCo,
+    # LDL (its default limit, 64): in the 2026-12-25 H100 profile the sparse
+    # factor's kernel (_qLD_acc, 58 launches a physics call) took 1,584 of
+    # an iteration's 3,130 GPU ms. Parity against C MuJoCo,
     # then the physics alone and batched estimation at 32,768, each
     # sparse then dense.
     D="--physics warp_dense_mass_max=80"
@@ -131,18 +134,10 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|denseuhc)
         --physics mjx_impl=warp $x \
         --json "$OUT/estimate_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
     done
-  elif [ "$what" = denseuhc ]; then
-    # PPO end to end on Warp at 16,384 envs, egokin donating (as `train
-    # uhc` does) and Brax's ppo.train, each with the dense mass factor
-    # (`dense`), then egokin with the sparse one as the baseline.
-    w="--envs 16384 $A --physics mjx_impl=warp"
-    D="--physics warp_dense_mass_max=80"
-    timeout 220 $E bench uhc $w $D --donate \
-      --json "$OUT/uhc_dense_warp_donate_16384_$CARD.json" 2>&1 | tail -1
-    timeout 200 $E bench uhc $w $D --brax --skip-egokin \
-      --json "$OUT/uhc_dense_warp_brax_16384_$CARD.json" 2>&1 | tail -1
-    timeout 150 $E bench uhc $w --donate \
-      --json "$OUT/uhc_sparse_warp_donate_16384_$CARD.json" 2>&1 | tail -1
+  elif [ "$what" = variants ]; then
+    timeout 380 $E bench physics --skip-c --envs 32768 --impl warp \
+      --sweep-envs 32768 \
+      --json "$OUT/physics_warp_variants_32768_$CARD.json" 2>&1 | tail -12
   elif [ "$what" = estimate ]; then
     estimate_rows
     timeout 120 $E bench physics --skip-c --envs 32768 --impl warp \

@@ -62,8 +62,9 @@ class PhysicsOptions:
   # factored densely (tile Cholesky); larger trees take sparse LDL, one
   # kernel per tree depth. 64 is MuJoCo Warp's own limit; the humanoid is
   # one tree of 75 dofs, so >= 75 factors it densely. The physics is the
-  # same either way (tests/test_warp.py); the speed is measured in
-  # docs/BENCHMARKS.md.
+  # same either way (tests/test_warp.py); dense, the physics ran 35% slower
+  # on an H100 (52,830 against 81,568 policy steps/s at 32,768 envs;
+  # docs/BENCHMARKS.md), so the default stays sparse.
   warp_dense_mass_max: int = 64
 
   @property
