@@ -150,6 +150,23 @@ def test_shipped_kinematic_policy_fits_the_shipped_encoder():
   assert meta["stage"] == "sl" and meta["eval"]["eval/mpjpe_mm"] < 60.0
 
 
+@pytest.mark.parametrize("name", ["dyna", "dyna_full"])
+def test_shipped_dyna_lineage_names_the_shipped_sl_export(name):
+  """A shipped Alg. 2 policy's export.json names what it started from: the
+  shipped Alg. 1 export (its "init"; "init_export" a copy of that folder's
+  export.json) and the shipped controller."""
+  root = os.path.join(os.path.dirname(os.path.dirname(
+      os.path.abspath(__file__))), "assets")
+  with open(os.path.join(root, "kinpoly", name, "export.json")) as f:
+    meta = json.load(f)
+  with open(os.path.join(root, "kinpoly", "sl", "export.json")) as f:
+    sl = json.load(f)
+  assert meta["stage"] == "dyna" and meta["step"] > 0
+  assert meta["init"].endswith(os.path.join("assets", "kinpoly", "sl"))
+  assert meta["uhc"].endswith(os.path.join("assets", "uhc"))
+  assert meta["init_export"] == sl
+
+
 @pytest.mark.slow
 def test_shipped_kinematic_policy_on_the_demo_clip(take):
   """The shipped supervised policy, rolled out kinematically on the demo
