@@ -129,7 +129,7 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants)
         --json "$OUT/physics_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
     done
     for k in sparse dense; do
-      x=""; [ $k = dense ] && x="--physics warp_dense_mass_max=80"
+      x=""; [ $k = dense ] && x="$D"
       timeout 150 $E bench estimate --frames 30 --repeats 1 --batch 32768 \
         --physics mjx_impl=warp $x \
         --json "$OUT/estimate_warp_${k}_32768_$CARD.json" 2>&1 | tail -1

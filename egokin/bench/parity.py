@@ -102,11 +102,10 @@ def _mjx_rollout_fn(n_steps: int, n_substeps: int):
 
 
 def run_mjx(m: mujoco.MjModel, scenarios, n_steps: int, n_substeps: int,
-            dtype=jnp.float32, impl: str = "jax",
-            options: PhysicsOptions = PhysicsOptions()):
-  """MJX's qpos (S, n_steps, nq) of the scenarios, in `impl` with the
-  Warp settings of `options`."""
-  mx = physics.put_model_for(m, options, impl=impl)
+            dtype=jnp.float32, options: PhysicsOptions = PhysicsOptions()):
+  """MJX's qpos (S, n_steps, nq) of the scenarios, in the implementation
+  and with the Warp settings of `options`."""
+  mx = physics.put_model_for(m, options)
   d0 = physics.make_mjx_data(mx, m, max_envs=len(scenarios))
 
   def init(qpos, qvel):
@@ -127,7 +126,7 @@ def measure(options: PhysicsOptions = PhysicsOptions(), n_steps: int = 30,
   sc = [s for s in make_scenarios(m.nq, m.nv) if s.name in scenarios]
   qc = run_c(m, sc, n_steps, options.n_substeps)
   qm = _align_quat(qc, run_mjx(m, sc, n_steps, options.n_substeps, dtype,
-                                   options.mjx_impl, options))
+                                   options))
   err = np.abs(qc - qm).max(-1)  # (S, n_steps)
   return {"qpos_error": {s.name: err[i] for i, s in enumerate(sc)},
           "c_qpos": qc, "mjx_qpos": qm, "scenarios": [s.name for s in sc]}
