@@ -61,13 +61,15 @@ def put_model_for(m: mujoco.MjModel, options, impl: str | None = None,
   return put_model(m, device=device, impl=impl or options.mjx_impl,
                    graph_mode=options.warp_graph_mode,
                    graph_conditional=options.warp_graph_conditional,
-                   dense_mass_max=options.warp_dense_mass_max)
+                   dense_mass_max=options.warp_dense_mass_max,
+                   fused_factor=options.warp_fused_factor)
 
 
 def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
               graph_mode: str = "auto",
               graph_conditional: bool = True,
-              dense_mass_max: int = WARP_DENSE_MASS_MAX) -> mjx.Model:
+              dense_mass_max: int = WARP_DENSE_MASS_MAX,
+              fused_factor: int = 32) -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -84,7 +86,10 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
   default) or runs its `iterations` passes unrolled, and `dense_mass_max`
   (`PhysicsOptions.warp_dense_mass_max`) up to how many dofs a kinematic
   tree's mass matrix is factored densely (tile Cholesky) rather than by
-  sparse LDL; the JAX implementation ignores all three.
+  sparse LDL, and `fused_factor` (`PhysicsOptions.warp_fused_factor`)
+  whether that sparse LDL runs as egokin's one fused kernel with this many
+  threads a world on a GPU (`egokin.warp_factor`) or, at 0, as MuJoCo
+  Warp's kernel per tree depth; the JAX implementation ignores all four.
   """
   _check_impl(impl)
   device = device or jax.devices()[0]
@@ -102,6 +107,12 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
     with _warp_dense_mass_max(dense_mass_max):
       mx = mjx.put_model(m, device=device, impl="warp", graph_mode=mode)
     mx = _quiet_iterations(mx)
+    from egokin import warp_factor  # pylint: disable=import-outside-toplevel
+    if int(fused_factor) < 0:
+      raise ValueError(f"fused_factor {fused_factor}: expected >= 0 threads "
+                       "(PhysicsOptions.warp_fused_factor; 0: MuJoCo Warp's "
+                       "own factor)")
+    warp_factor.install(mx, m, threads=int(fused_factor))
     if not graph_conditional:
       mx = mx.replace(opt=mx.opt.replace(
           _impl=mx.opt._impl.replace(graph_conditional=False)))

@@ -40,10 +40,16 @@
 # was 35% slower, so PPO with it is not measured); `variants` (367 s on a
 # warm H100): the physics alone at 32,768 envs under each knob of
 # egokin.bench.physics.variants (solver iterations, contacts, Jacobian,
-# cone, CG). JSON of each under $OUT.
+# cone, CG); `fused` (~400 s on a fresh H100): egokin's fused sparse
+# factor (egokin/warp_factor.py, PhysicsOptions.warp_fused_factor): parity
+# against C MuJoCo, the physics alone at 32,768 envs with MuJoCo Warp's
+# factor (0) and the fused one at 32, 64 and 128 threads a world, batched
+# estimation at 32,768 takes; `fusedppo` (~300 s on a warm H100): PPO on
+# Warp with the fused factor, egokin then Brax, at 16,384 envs. JSON of each
+# under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
-  | unrolled | estimate | dense | variants}
+  | unrolled | estimate | dense | variants | fused | fusedppo}
 CARD=${CARD:-gpu}
 plat=(--only-binary=:all: --python-version 3.12 --implementation cp
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
@@ -73,7 +79,8 @@ stage)
   mkdir -p /tmp/stage && cp .gpu/site.part-00 /tmp/stage/ && ls -la /tmp/stage
   nvidia-smi -L
   ;;
-bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants)
+bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants|fused\
+|fusedppo)
   if [ ! -f /tmp/gsite/.ok ]; then
     mkdir -p /tmp/gsite
     cat /tmp/stage/site.part-00 .gpu/site.part-01 | tar xJf - -C /tmp/gsite \
@@ -134,6 +141,24 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants)
         --physics mjx_impl=warp $x \
         --json "$OUT/estimate_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
     done
+  elif [ "$what" = fused ]; then
+    # The sparse LDL factor fused into one kernel a factorization (the
+    # default) against MuJoCo Warp's kernel per tree depth (0): MuJoCo
+    # Warp's took 1,584 of an iteration's 3,130 GPU ms in the 2026-12-25
+    # H100 profile. The first row of a fresh machine compiles Warp's kernels.
+    timeout 200 $E bench parity --steps 10 --impl warp --env-starts 4 \
+      --json "$OUT/parity_warp_fused_$CARD.json" 2>&1 | tail -9
+    for n in 0 32 64 128; do
+      timeout 100 $E bench physics --skip-c --envs 32768 --impl warp \
+        --physics warp_fused_factor=$n \
+        --json "$OUT/physics_warp_fused${n}_32768_$CARD.json" 2>&1 | tail -1
+    done
+    timeout 150 $E bench estimate --frames 30 --repeats 1 --batch 32768 \
+      --physics mjx_impl=warp \
+      --json "$OUT/estimate_warp_fused_32768_$CARD.json" 2>&1 | tail -1
+  elif [ "$what" = fusedppo ]; then
+    timeout 330 $E bench uhc --envs 16384 $A --brax --physics mjx_impl=warp \
+      --json "$OUT/uhc_bench_warp_fused_brax_16384_$CARD.json" 2>&1 | tail -3
   elif [ "$what" = variants ]; then
     timeout 380 $E bench physics --skip-c --envs 32768 --impl warp \
       --sweep-envs 32768 \

@@ -66,6 +66,12 @@ class PhysicsOptions:
   # on an H100 (52,830 against 81,568 policy steps/s at 32,768 envs;
   # docs/BENCHMARKS.md), so the default stays sparse.
   warp_dense_mass_max: int = 64
+  # Warp only: the sparse LDL factor as one fused kernel a factorization
+  # (egokin/warp_factor.py: one thread block a world, this many threads on a
+  # GPU, a barrier between tree depths, no atomics) instead of MuJoCo Warp's
+  # kernel per depth; 0: MuJoCo Warp's own. The same factor up to float32
+  # rounding (tests against C MuJoCo in tests/test_warp_factor.py).
+  warp_fused_factor: int = 32
 
   @property
   def control_dt(self) -> float:
