@@ -40,13 +40,14 @@
 # was 35% slower, so PPO with it is not measured); `variants` (367 s on a
 # warm H100): the physics alone at 32,768 envs under each knob of
 # egokin.bench.physics.variants (solver iterations, contacts, Jacobian,
-# cone, CG); `fused` (~400 s on a fresh H100): egokin's fused sparse
-# factor (egokin/warp_factor.py, PhysicsOptions.warp_fused_factor): parity
-# against C MuJoCo, the physics alone at 32,768 envs with MuJoCo Warp's
-# factor (0) and the fused one at 32, 64 and 128 threads a world, batched
+# cone, CG); `fused` (431 s on a fresh H200): egokin's fused sparse
+# factor (egokin/warp_factor.py, PhysicsOptions.warp_fused_factor): the
+# physics alone at 32,768 envs with MuJoCo Warp's factor (0) and the
+# fused one at each threads-a-world of $ROWS (default "0 32 64 128"), then
+# with the fastest, parity against C MuJoCo (PARITY=0: none) and batched
 # estimation at 32,768 takes; `fusedppo` (~300 s on a warm H100): PPO on
-# Warp with the fused factor, egokin then Brax, at 16,384 envs. JSON of each
-# under $OUT.
+# Warp with the fused factor, egokin and Brax, at 16,384 envs. JSON of
+# each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
   | unrolled | estimate | dense | variants | fused | fusedppo}
@@ -142,20 +143,37 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants|fused\
         --json "$OUT/estimate_warp_${k}_32768_$CARD.json" 2>&1 | tail -1
     done
   elif [ "$what" = fused ]; then
-    # The sparse LDL factor fused into one kernel a factorization (the
-    # default) against MuJoCo Warp's kernel per tree depth (0): MuJoCo
+    # The sparse LDL factor fused into one kernel a factorization against
+    # MuJoCo Warp's kernel per tree depth (warp_fused_factor=0): MuJoCo
     # Warp's took 1,584 of an iteration's 3,130 GPU ms in the 2026-12-25
-    # H100 profile. The first row of a fresh machine compiles Warp's kernels.
-    timeout 200 $E bench parity --steps 10 --impl warp --env-starts 4 \
-      --json "$OUT/parity_warp_fused_$CARD.json" 2>&1 | tail -9
-    for n in 0 32 64 128; do
-      timeout 100 $E bench physics --skip-c --envs 32768 --impl warp \
+    # H100 profile. The physics alone at 32,768 envs for each threads-a-world
+    # in $ROWS (the first row of a fresh machine compiles Warp's kernels),
+    # then, with the fastest, parity against C MuJoCo and batched estimation
+    # at 32,768 takes (PARITY=0: estimation only). (The 2026-12-25 H200
+    # call ran parity first, then
+    # ROWS="0 32 64 128", then estimation at the default, 32.)
+    for n in ${ROWS:-0 32 64 128}; do
+      timeout 150 $E bench physics --skip-c --envs 32768 --impl warp \
         --physics warp_fused_factor=$n \
         --json "$OUT/physics_warp_fused${n}_32768_$CARD.json" 2>&1 | tail -1
     done
+    best=$(python3 - "$OUT" "$CARD" <<'PY'
+import glob, json, sys
+out, card = sys.argv[1:]
+rate = {f: json.load(open(f))["results"][0]["policy_steps_per_s"]
+        for f in glob.glob(f"{out}/physics_warp_fused*_32768_{card}.json")
+        if "_fused0_" not in f}
+print(max(rate, key=rate.get).split("_fused")[1].split("_")[0])
+PY
+)
+    echo "fastest: warp_fused_factor=$best"
+    F="--physics warp_fused_factor=$best"
+    [ "${PARITY:-1}" = 1 ] && timeout 150 $E bench parity --steps 10 \
+      --impl warp --env-starts 4 $F \
+      --json "$OUT/parity_warp_fused${best}_$CARD.json" 2>&1 | tail -9
     timeout 150 $E bench estimate --frames 30 --repeats 1 --batch 32768 \
-      --physics mjx_impl=warp \
-      --json "$OUT/estimate_warp_fused_32768_$CARD.json" 2>&1 | tail -1
+      --physics mjx_impl=warp $F \
+      --json "$OUT/estimate_warp_fused${best}_32768_$CARD.json" 2>&1 | tail -1
   elif [ "$what" = fusedppo ]; then
     timeout 330 $E bench uhc --envs 16384 $A --brax --physics mjx_impl=warp \
       --json "$OUT/uhc_bench_warp_fused_brax_16384_$CARD.json" 2>&1 | tail -3

@@ -70,7 +70,10 @@ class PhysicsOptions:
   # (egokin/warp_factor.py: one thread block a world, this many threads on a
   # GPU, a barrier between tree depths, no atomics) instead of MuJoCo Warp's
   # kernel per depth; 0: MuJoCo Warp's own. The same factor up to float32
-  # rounding (tests against C MuJoCo in tests/test_warp_factor.py).
+  # rounding (tests against C MuJoCo in tests/test_warp_factor.py). On an
+  # H200 the physics ran 1.24x MuJoCo Warp's factor's at 32 threads (111,694
+  # against 90,026 policy steps/s, 32,768 envs; 64: 1.15x, 128: 1.03x;
+  # docs/BENCHMARKS.md).
   warp_fused_factor: int = 32
 
   @property
