@@ -112,7 +112,7 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
       raise ValueError(f"fused_factor {fused_factor}: expected >= 0 threads "
                        "(PhysicsOptions.warp_fused_factor; 0: MuJoCo Warp's "
                        "own factor)")
-    warp_factor.install(mx, m, threads=int(fused_factor))
+    warp_factor.install(mx, m, threads=int(fused_factor), device=device)
     if not graph_conditional:
       mx = mx.replace(opt=mx.opt.replace(
           _impl=mx.opt._impl.replace(graph_conditional=False)))

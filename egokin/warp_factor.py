@@ -25,12 +25,12 @@ is in MuJoCo's own layout (the CSR of `M_rowadr` / `M_rownnz`, reciprocal
 diagonal in `D`), checked against C MuJoCo's `mj_factorM` in
 tests/test_warp_factor.py.
 
-`install(mx)` registers a Warp model's tree and routes MuJoCo Warp's
+`install(mx, m)` registers a Warp model's tree and routes MuJoCo Warp's
 `smooth._factor_i_sparse` (used for M, for the implicit integrator's qH, and
 by `factor_solve_i`) through `factor_i_sparse`, which runs the fused kernel
 for a registered tree and MuJoCo Warp's own code for anything else.
 `PhysicsOptions.warp_fused_factor` (threads a world, default 32; 0:
-MuJoCo Warp's own factor) is what `physics.put_model_for` installs.
+MuJoCo Warp's own factor) is what `physics.put_model` installs.
 
 The registry is keyed by what the call can see without reading the device
 (nv, the factor's width and the per-level update counts); if two registered
@@ -134,11 +134,12 @@ def _key(nv: int, width: int, sizes) -> tuple:
   return (int(nv), int(width), tuple(int(s) for s in sizes))
 
 
-def install(mx, m, threads: int = BLOCK_DIM) -> None:
+def install(mx, m, threads: int = BLOCK_DIM, device=None) -> None:
   """Registers the Warp model `mx` (made from the MjModel `m`) for the fused
   factor with `threads` threads a world on a GPU (0: registers that this
-  layout keeps MuJoCo Warp's own factor), and routes MuJoCo Warp's sparse
-  factor through `factor_i_sparse`."""
+  layout keeps MuJoCo Warp's own factor), routes MuJoCo Warp's sparse
+  factor through `factor_i_sparse`, and makes the tables' arrays on
+  `device` (the JAX or Warp device `mx` runs on; Warp's default if None)."""
   sizes = tuple(int(np.asarray(u).reshape(-1, 3).shape[0])
                 for u in mx._impl.qLD_updates)
   if not sizes:
@@ -153,7 +154,7 @@ def install(mx, m, threads: int = BLOCK_DIM) -> None:
     elif not _agree(_REGISTRY[key], entry):
       _REGISTRY[key] = None   # ambiguous: MuJoCo Warp's own code
     _patch()
-  prepare()
+  prepare(device)
 
 
 def _agree(old, new) -> bool:
@@ -195,9 +196,12 @@ class _Device:
 
 
 def prepare(device=None) -> None:
-  """Makes every registered tree's arrays on `device` (Warp's default
-  device if None), outside any graph capture."""
+  """Makes every registered tree's arrays on `device` (a JAX or Warp
+  device; Warp's default if None), outside any graph capture: a graph
+  being captured cannot copy them from the host."""
   import warp as wp  # pylint: disable=import-outside-toplevel
+  if hasattr(device, "platform"):   # a JAX device
+    device = wp.device_from_jax(device)
   device = wp.get_device(device)
   with _LOCK:
     for entry in _REGISTRY.values():
