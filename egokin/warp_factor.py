@@ -36,6 +36,12 @@ The registry is keyed by what the call can see without reading the device
 (nv, the factor's width and the per-level update counts); if two registered
 models share a key but differ in their trees, or one asked for the fused
 factor and one did not, that key falls back to MuJoCo Warp's code.
+
+On one H200 (2026-12-25, 32,768 envs) the physics ran 1.24x MuJoCo Warp's
+factor's speed at 32 threads a world (111,694 against 90,026 policy
+steps/s), 1.15x at 64, 1.03x at 128 (docs/BENCHMARKS.md). The hook reads
+MuJoCo Warp internals (`smooth._factor_i_sparse`, `Model.qLD_updates`)
+as they are at the pinned mujoco-mjx 3.17.
 """
 
 from __future__ import annotations
