@@ -149,7 +149,8 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants|fused\
     # H100 profile. The physics alone at 32,768 envs for each threads-a-world
     # in $ROWS (the first row of a fresh machine compiles Warp's kernels),
     # then, with the fastest, parity against C MuJoCo and batched estimation
-    # at 32,768 takes (PARITY=0: estimation only). (The 2026-12-25 H200
+    # at 32,768 takes (PARITY=0: no parity; ROWS=" " BEST=32: estimation
+    # at 32 threads only). (The 2026-12-25 H200
     # call ran parity first, then
     # ROWS="0 32 64 128", then estimation at the default, 32.)
     for n in ${ROWS:-0 32 64 128}; do
@@ -157,7 +158,7 @@ bench|uhc|gap|profile|frozen|knobs|unrolled|estimate|dense|variants|fused\
         --physics warp_fused_factor=$n \
         --json "$OUT/physics_warp_fused${n}_32768_$CARD.json" 2>&1 | tail -1
     done
-    best=$(python3 - "$OUT" "$CARD" <<'PY'
+    best=${BEST:-$(python3 - "$OUT" "$CARD" <<'PY'
 import glob, json, sys
 out, card = sys.argv[1:]
 rate = {f: json.load(open(f))["results"][0]["policy_steps_per_s"]
@@ -165,7 +166,7 @@ rate = {f: json.load(open(f))["results"][0]["policy_steps_per_s"]
         if "_fused0_" not in f}
 print(max(rate, key=rate.get).split("_fused")[1].split("_")[0])
 PY
-)
+)}
     echo "fastest: warp_fused_factor=$best"
     F="--physics warp_fused_factor=$best"
     [ "${PARITY:-1}" = 1 ] && timeout 150 $E bench parity --steps 10 \
