@@ -25,6 +25,7 @@ import numpy as np
 from egokin._mjx import mjx
 
 from egokin import rotations as rot
+from egokin import warp_factor
 
 # |qvel| beyond this (rad/s or m/s) is a blown-up simulation.
 MAX_ABS_QVEL = 1e3
@@ -69,7 +70,7 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
               graph_mode: str = "auto",
               graph_conditional: bool = True,
               dense_mass_max: int = WARP_DENSE_MASS_MAX,
-              fused_factor: int = 32) -> mjx.Model:
+              fused_factor: int = warp_factor.BLOCK_DIM) -> mjx.Model:
   """The MJX copy of a compiled model, in MJX's JAX or Warp implementation.
 
   `impl="jax"` (the default everywhere): a model whose `jacobian` option is
@@ -104,14 +105,13 @@ def put_model(m: mujoco.MjModel, device=None, impl: str = "jax",
     if int(dense_mass_max) < 0:
       raise ValueError(f"dense_mass_max {dense_mass_max}: expected >= 0 "
                        "(PhysicsOptions.warp_dense_mass_max)")
-    with _warp_dense_mass_max(dense_mass_max):
-      mx = mjx.put_model(m, device=device, impl="warp", graph_mode=mode)
-    mx = _quiet_iterations(mx)
-    from egokin import warp_factor  # pylint: disable=import-outside-toplevel
     if int(fused_factor) < 0:
       raise ValueError(f"fused_factor {fused_factor}: expected >= 0 threads "
                        "(PhysicsOptions.warp_fused_factor; 0: MuJoCo Warp's "
                        "own factor)")
+    with _warp_dense_mass_max(dense_mass_max):
+      mx = mjx.put_model(m, device=device, impl="warp", graph_mode=mode)
+    mx = _quiet_iterations(mx)
     warp_factor.install(mx, m, threads=int(fused_factor), device=device)
     if not graph_conditional:
       mx = mx.replace(opt=mx.opt.replace(

@@ -136,6 +136,11 @@ def test_mjx_warp_factor_with_it_installed_matches_mujoco(objects):
   np.testing.assert_allclose(dinv[sparse], d.qLDiagInv[sparse], rtol=1e-4)
 
 
+def test_default_threads_are_the_options_default():
+  from egokin.model import PhysicsOptions
+  assert PhysicsOptions().warp_fused_factor == warp_factor.BLOCK_DIM == 32
+
+
 def test_registry_falls_back_where_asked_or_ambiguous(humanoid):
   """fused_factor=0 keeps MuJoCo Warp's kernel per depth; two registrations
   of one layout that disagree fall back to it too; both give C MuJoCo's
