@@ -45,9 +45,9 @@
 # physics alone at 32,768 envs with MuJoCo Warp's factor (0) and the
 # fused one at each threads-a-world of $ROWS (default "0 32 64 128"), then
 # with the fastest, parity against C MuJoCo (PARITY=0: none) and batched
-# estimation at 32,768 takes; `fusedppo` (~300 s on a warm H100): PPO on
-# Warp with the fused factor, egokin and Brax, at 16,384 envs. JSON of
-# each under $OUT.
+# estimation at 32,768 takes; `fusedppo` (not run yet; `uhc`'s first row
+# took ~330 s): PPO on Warp with the fused factor, egokin and Brax, at
+# 16,384 envs. JSON of each under $OUT.
 set -u
 what=${1:?bundle | stage | bench | uhc | gap | profile | frozen | knobs \
   | unrolled | estimate | dense | variants | fused | fusedppo}
