@@ -79,7 +79,6 @@ class Tables:
   target_off: np.ndarray  # (levels + 1,) int32
   terms: np.ndarray       # (Q, 3) int32
   diag: np.ndarray        # (nv,) int32: address of L[k, k]
-  sizes: tuple            # updates per level, in MuJoCo Warp's order
 
   def same(self, other: "Tables") -> bool:
     return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
@@ -116,9 +115,7 @@ def build_tables(updates, rownnz, rowadr) -> Tables:
   return Tables(pairs=as32(pairs, 2), pair_off=np.asarray(pair_off, np.int32),
                 targets=as32(targets, 3),
                 target_off=np.asarray(target_off, np.int32),
-                terms=as32(terms, 3), diag=diag.astype(np.int32),
-                sizes=tuple(int(np.asarray(x).reshape(-1, 3).shape[0])
-                            for x in updates))
+                terms=as32(terms, 3), diag=diag.astype(np.int32))
 
 
 def factor_reference(M: np.ndarray, t: Tables) -> tuple[np.ndarray,
@@ -179,7 +176,7 @@ def reset() -> None:
 class _Device:
   """A `Tables`, the threads a world, and, once a device asks, the tables'
   Warp arrays there (made outside graph capture: `install` makes them on
-  Warp's default device)."""
+  the model's device)."""
 
   def __init__(self, tables: Tables, threads: int):
     self.tables = tables
