@@ -155,11 +155,10 @@ def test_shipped_dyna_lineage_names_the_shipped_sl_export(name):
   """A shipped Alg. 2 policy's export.json names what it started from: the
   shipped Alg. 1 export (its "init"; "init_export" a copy of that folder's
   export.json) and the shipped controller."""
-  root = os.path.join(os.path.dirname(os.path.dirname(
-      os.path.abspath(__file__))), "assets")
-  with open(os.path.join(root, "kinpoly", name, "export.json")) as f:
+  from egokin.estimate import ASSETS, FALLBACK_KINPOLY
+  with open(os.path.join(ASSETS, "kinpoly", name, "export.json")) as f:
     meta = json.load(f)
-  with open(os.path.join(root, "kinpoly", "sl", "export.json")) as f:
+  with open(os.path.join(FALLBACK_KINPOLY, "export.json")) as f:
     sl = json.load(f)
   assert meta["stage"] == "dyna" and meta["step"] > 0
   assert meta["init"].endswith(os.path.join("assets", "kinpoly", "sl"))
